@@ -1,0 +1,124 @@
+"""Replay buffer with uniform or proportional prioritised sampling (Schaul et al. 2016; MaPER Eqs. 7-9).
+
+Transitions (s, a, r, s', terminated) are kept as float32 tensors on the training device in a circular
+array. With `prioritized=True` a `SumTree` holds p_i = (sigma_i + eps)^alpha for every stored
+transition; the caller computes sigma (|TD error| for PER, Eq. (10) for MaPER) and hands it back
+through `update_priorities` after each gradient step.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from common.sum_tree import SumTree
+
+
+class Batch(NamedTuple):
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor  # (B,)
+    next_obs: torch.Tensor  # the true next observation, also when the episode was truncated there
+    terminations: torch.Tensor  # (B,) 1.0 only for a true terminal state: no bootstrap
+    weights: torch.Tensor  # (B,) importance weights, Eq. (9); all 1 for uniform replay
+    indices: np.ndarray  # (B,) buffer slots, for update_priorities
+
+
+class ReplayBuffer:
+    def __init__(
+        self,
+        capacity: int,
+        obs_shape: tuple,
+        action_shape: tuple,
+        device: torch.device,
+        prioritized: bool = False,
+        alpha: float = 0.7,
+        eps: float = 1e-6,
+        seed: int | None = None,
+    ):
+        if capacity < 1:
+            raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+        if alpha < 0 or eps <= 0:
+            raise ValueError(f"need alpha >= 0 and eps > 0, got alpha={alpha}, eps={eps}")
+        self.capacity, self.device, self.prioritized = capacity, device, prioritized
+        self.alpha, self.eps = alpha, eps
+        f32 = dict(dtype=torch.float32, device=device)
+        self.obs = torch.zeros((capacity, *obs_shape), **f32)
+        self.next_obs = torch.zeros((capacity, *obs_shape), **f32)
+        self.actions = torch.zeros((capacity, *action_shape), **f32)
+        self.rewards = torch.zeros(capacity, **f32)
+        self.terminations = torch.zeros(capacity, **f32)
+        self.pos, self.size = 0, 0  # next slot to write, number of filled slots
+        self.rng = np.random.default_rng(seed)
+        if prioritized:
+            self.tree = SumTree(capacity)
+            self.max_sigma = 1.0  # largest raw priority sigma + eps seen so far; new transitions get it
+        self._ones = {}  # cached all-ones weights per batch size, for uniform replay
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, obs, next_obs, actions, rewards, terminations) -> None:
+        """Store one vector-env step: every argument has a leading dimension of num_envs."""
+        n = len(rewards)
+        slots = (self.pos + np.arange(n)) % self.capacity
+        index = torch.from_numpy(slots).to(self.device)
+        for store, value in (
+            (self.obs, obs),
+            (self.next_obs, next_obs),
+            (self.actions, actions),
+            (self.rewards, rewards),
+            (self.terminations, terminations),
+        ):
+            store[index] = torch.as_tensor(np.asarray(value), dtype=torch.float32, device=self.device)
+        if self.prioritized:  # Algorithm 1, line 4: a new transition gets the max priority so far
+            self.tree.update(slots, np.full(n, self.max_sigma**self.alpha))
+        self.pos = (self.pos + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int, beta: float = 1.0) -> Batch:
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        if self.prioritized:
+            # stratified proportional sampling, Eq. (8): one point uniformly in each of B equal
+            # segments of the total mass, then the leaf whose prefix-sum interval holds it
+            total = self.tree.total
+            points = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
+            indices = self.tree.find(np.minimum(points, np.nextafter(total, 0.0)))
+            # Eq. (9): w_i = (N P(i))^-beta / max_j (N P(j))^-beta; the max is at the smallest
+            # priority, so w_i = (p_i / p_min)^-beta and weights only ever scale updates down
+            weights = (self.tree[indices] / self.tree.min) ** -beta
+            weights = torch.as_tensor(weights, dtype=torch.float32).to(self.device)
+        else:
+            indices = self.rng.integers(0, self.size, size=batch_size)
+            if batch_size not in self._ones:
+                self._ones[batch_size] = torch.ones(batch_size, device=self.device)
+            weights = self._ones[batch_size]
+        index = torch.from_numpy(indices).to(self.device)
+        return Batch(
+            self.obs[index],
+            self.actions[index],
+            self.rewards[index],
+            self.next_obs[index],
+            self.terminations[index],
+            weights,
+            indices,
+        )
+
+    def update_priorities(self, indices: np.ndarray, sigma) -> None:
+        """Store p_i = (sigma_i + eps)^alpha for the sampled slots (Eqs. 7-8). No-op for uniform replay."""
+        if not self.prioritized:
+            return
+        if isinstance(sigma, torch.Tensor):
+            sigma = sigma.detach().cpu().numpy()
+        sigma = np.asarray(sigma, dtype=np.float64)
+        bad = ~np.isfinite(sigma) | (sigma < 0)
+        if bad.any():
+            raise ValueError(
+                f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), e.g. "
+                f"{sigma[bad][:3].tolist()} at slots {np.asarray(indices)[bad][:3].tolist()}: the "
+                "critic's errors are no longer finite (it has diverged); try a lower --learning-rate"
+            )
+        raw = sigma + self.eps
+        self.max_sigma = max(self.max_sigma, float(raw.max()))
+        self.tree.update(indices, raw**self.alpha)
