@@ -5,7 +5,7 @@ The paper adapts xi "by a dynamic method" (Liu et al. 2019, DWA; Liang & Zhang 2
 
 * the components are k = Q (always first), then the model errors (reward, transition) that are on;
 * an update window is a fixed number of gradient steps; L_k(e) is the mean batch loss of component k
-  over window e, handed to `update` once at the end of each window;
+  over window e (`add` each step's losses, `end_window` at the end);
 * magnitude scales: after window 0, s_Q = 1 and s_k = L_Q(0) / L_k(0), fixed from then on;
 * DWA: from window 2 on, r_k = L_k(e-1) / L_k(e-2) and lambda_k = K exp(r_k / T) / sum_j exp(r_j / T);
 * xi_k = lambda_k * s_k. With `dynamic=False` every xi_k stays 1 (the ablation of Fig. C.5(b)).
@@ -24,6 +24,9 @@ def _safe_ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
 
 
 class DynamicLossWeights:
+    """Call `add` after every gradient step with that step's component losses, and `end_window`
+    at the end of each update window; `xi` holds the weights to use in the next window."""
+
     def __init__(self, num_components: int, temperature: float = 50.0, dynamic: bool = True):
         if num_components < 1 or temperature <= 0:
             raise ValueError(f"need >= 1 component and temperature > 0, got {num_components}, {temperature}")
@@ -32,16 +35,24 @@ class DynamicLossWeights:
         self.lambdas = np.ones(num_components)  # DWA factors
         self.previous = None  # L_k of the last finished window
         self.windows = 0  # finished windows
+        self.sum, self.steps = 0.0, 0  # the current window so far
 
     @property
     def xi(self) -> np.ndarray:
         return self.lambdas * self.scales
 
-    def update(self, window_means) -> np.ndarray:
-        """End of an update window: take its mean losses L_k (Q first), return the new xi."""
-        means = np.asarray(window_means, dtype=np.float64)
+    def add(self, losses) -> None:
+        """One gradient step's losses L_k, Q first: a detached tensor (it stays on its device until the
+        window ends, so adding never waits for a GPU) or an array."""
+        self.sum, self.steps = self.sum + losses, self.steps + 1
+
+    def end_window(self) -> np.ndarray:
+        """Close the window: its mean losses give the scales (window 0) or the DWA factors; returns xi."""
+        if self.steps == 0:
+            raise ValueError("end_window called on an empty window")
+        means = np.asarray((self.sum / self.steps).tolist(), dtype=np.float64)
         if means.shape != self.scales.shape:
-            raise ValueError(f"expected {self.scales.size} window means, got shape {means.shape}")
+            raise ValueError(f"expected {self.scales.size} losses per step, got shape {means.shape}")
         if self.dynamic:
             if self.windows == 0:  # magnitude scales, fixed from window 0 on
                 self.scales = _safe_ratio(np.full_like(means, means[0]), means)
@@ -51,4 +62,5 @@ class DynamicLossWeights:
                 exp = np.exp(ratios - ratios.max())  # softmax, shifted for stability
                 self.lambdas = means.size * exp / exp.sum()
         self.previous, self.windows = means, self.windows + 1
+        self.sum, self.steps = 0.0, 0
         return self.xi

@@ -1,0 +1,71 @@
+"""Dynamic loss weights (SPEC.md section 2) against hand computations."""
+
+import numpy as np
+import pytest
+import torch
+
+from common import DynamicLossWeights
+
+
+def run_windows(weights, windows):
+    for window in windows:
+        for step in window:
+            weights.add(torch.tensor(step, dtype=torch.float64))
+        xi = weights.end_window()
+    return xi
+
+
+def test_window_mean_of_the_added_losses():
+    w = DynamicLossWeights(3)
+    run_windows(w, [[[1.0, 2.0, 6.0], [3.0, 4.0, 0.0], [2.0, 0.0, 3.0]]])
+    np.testing.assert_allclose(w.previous, [2.0, 2.0, 3.0])
+    assert w.steps == 0 and w.windows == 1
+    with pytest.raises(ValueError):
+        w.end_window()  # a window without steps has no mean
+
+
+def test_scales_after_window_zero():
+    w = DynamicLossWeights(3)
+    xi = run_windows(w, [[[2.0, 4.0, 0.5]]])
+    np.testing.assert_allclose(w.scales, [1.0, 0.5, 4.0])  # s_k = L_Q(0) / L_k(0)
+    np.testing.assert_allclose(xi, [1.0, 0.5, 4.0])  # lambda = 1 before window 2
+    run_windows(w, [[[1.0, 1.0, 1.0]]])
+    np.testing.assert_allclose(w.scales, [1.0, 0.5, 4.0])  # fixed from then on
+
+
+def test_scales_are_guarded_against_zero_and_nan():
+    w = DynamicLossWeights(3)
+    run_windows(w, [[[1.0, 0.0, float("nan")]]])
+    np.testing.assert_allclose(w.scales, [1.0, 1.0, 1.0])
+
+
+def test_dwa_at_temperature_50_matches_the_spec_note():
+    w = DynamicLossWeights(3, temperature=50.0)
+    xi = run_windows(w, [[[1.0, 1.0, 1.0]], [[0.5, 1.5, 1.0]]])
+    np.testing.assert_allclose(xi, [0.990, 1.010, 1.000], atol=5e-4)
+
+
+def test_dwa_against_hand_computation():
+    T = 2.0
+    w = DynamicLossWeights(2, temperature=T)
+    windows = [[[4.0, 1.0]], [[2.0, 1.0]], [[1.0, 2.0]]]
+    xi = run_windows(w, windows)
+    scales = np.array([1.0, 4.0])  # L_Q(0) / L_k(0)
+    r = np.array([1.0 / 2.0, 2.0 / 1.0])  # L(2) / L(1)
+    lam = 2 * np.exp(r / T) / np.exp(r / T).sum()
+    np.testing.assert_allclose(w.lambdas, lam)
+    np.testing.assert_allclose(xi, lam * scales)
+    assert lam[0] == pytest.approx(2 / (1 + np.exp(0.75)))
+
+
+def test_fixed_mode_keeps_every_xi_at_one():
+    w = DynamicLossWeights(3, dynamic=False)
+    xi = run_windows(w, [[[2.0, 4.0, 0.5]], [[1.0, 9.0, 0.1]], [[5.0, 0.1, 3.0]]])
+    np.testing.assert_array_equal(xi, [1.0, 1.0, 1.0])
+
+
+def test_wrong_number_of_losses_is_an_error():
+    w = DynamicLossWeights(2)
+    w.add(np.array([1.0, 2.0, 3.0]))
+    with pytest.raises(ValueError, match="expected 2"):
+        w.end_window()

@@ -1,0 +1,148 @@
+"""The sum/min tree and the prioritised buffer on it, checked against hand computations."""
+
+import numpy as np
+import pytest
+import torch
+
+from common import ReplayBuffer, SumTree
+
+
+def assert_consistent(tree: SumTree):
+    """Every internal node is the sum (min) of its two children."""
+    internal = np.arange(1, tree.capacity)
+    np.testing.assert_allclose(tree.sums[internal], tree.sums[2 * internal] + tree.sums[2 * internal + 1])
+    np.testing.assert_array_equal(tree.mins[internal], np.minimum(tree.mins[2 * internal], tree.mins[2 * internal + 1]))
+
+
+def filled_buffer(priorities, alpha=1.0, eps=1e-6, seed=0):
+    n = len(priorities)
+    rb = ReplayBuffer(n, (2,), (1,), torch.device("cpu"), prioritized=True, alpha=alpha, eps=eps, seed=seed)
+    rb.add(np.arange(2 * n).reshape(n, 2), np.zeros((n, 2)), np.zeros((n, 1)), np.arange(n), np.zeros(n))
+    rb.update_priorities(np.arange(n), np.asarray(priorities, dtype=np.float64))
+    return rb
+
+
+def test_capacity_is_rounded_up_to_a_power_of_two():
+    assert SumTree(5).capacity == 8 and SumTree(8).capacity == 8 and SumTree(1).capacity == 1
+
+
+def test_find_returns_the_leaf_whose_prefix_interval_holds_the_query():
+    tree = SumTree(5)
+    tree.update(np.arange(5), np.array([1.0, 0.0, 2.0, 3.0, 4.0]))  # prefix sums 0, 1, 1, 3, 6, 10
+    queries = np.array([0.0, 0.999, 1.0, 2.999, 3.0, 5.999, 6.0, 9.999])
+    np.testing.assert_array_equal(tree.find(queries), [0, 0, 2, 2, 3, 3, 4, 4])  # leaf 1 (p = 0) never
+
+
+def test_find_never_lands_on_an_empty_leaf_at_the_top_end():
+    tree = SumTree(6)  # leaves 3..7 stay empty
+    tree.update(np.arange(3), np.array([0.1, 0.2, 0.3]))
+    assert tree.find(np.array([tree.total, np.nextafter(tree.total, 0)])).tolist() == [2, 2]
+
+
+def test_batch_update_with_duplicate_indices_keeps_totals_right():
+    tree = SumTree(10)
+    tree.update(np.arange(10), np.ones(10))
+    tree.update(np.array([3, 3, 7, 3, 9, 9]), np.array([5.0, 6.0, 2.0, 0.5, 4.0, 8.0]))  # last one wins
+    expected = np.ones(10)
+    expected[[3, 7, 9]] = [0.5, 2.0, 8.0]
+    np.testing.assert_allclose(tree[np.arange(10)], expected)
+    assert tree.total == pytest.approx(expected.sum())  # 7 + 0.5 + 2 + 8
+    assert tree.min == 0.5
+    assert_consistent(tree)
+
+
+def test_min_tree_ignores_empty_leaves_and_follows_updates():
+    tree = SumTree(7)
+    assert tree.min == np.inf and tree.total == 0
+    tree.update(np.array([0, 1]), np.array([3.0, 2.0]))
+    assert tree.min == 2.0
+    tree.update(np.array([1]), np.array([4.0]))
+    assert tree.min == 3.0
+    assert_consistent(tree)
+
+
+def test_sampling_frequencies_match_p_alpha():
+    sigma = np.array([0.1, 0.5, 1.0, 2.0, 4.0, 0.0, 3.0])
+    alpha = 0.7
+    rb = filled_buffer(sigma, alpha=alpha)
+    expected = (sigma + 1e-6) ** alpha / ((sigma + 1e-6) ** alpha).sum()  # Eq. (8)
+    draws, batch = 400, 256
+    counts = np.zeros(len(sigma))
+    for _ in range(draws):
+        counts += np.bincount(rb.sample(batch, beta=0.4).indices, minlength=len(sigma))
+    n = draws * batch
+    freq = counts / n
+    # stratification only lowers the variance below the binomial one: 4 binomial standard errors
+    tolerance = 4 * np.sqrt(expected * (1 - expected) / n)
+    assert np.all(np.abs(freq - expected) <= tolerance + 1e-12), (freq, expected)
+    assert counts[5] < draws  # p = eps^0.7 ~ 6e-5: almost never
+
+
+def test_sampling_is_stratified():
+    rb = filled_buffer(np.ones(4))  # equal mass: segment j of 4 covers exactly leaf j
+    for _ in range(50):
+        assert sorted(rb.sample(4).indices.tolist()) == [0, 1, 2, 3]
+        assert np.bincount(rb.sample(8).indices, minlength=4).tolist() == [2, 2, 2, 2]
+
+
+def test_importance_weights_against_hand_computation():
+    sigma = np.array([0.5, 1.0, 2.0, 4.0])
+    alpha, beta, eps = 0.5, 0.6, 1e-6
+    rb = filled_buffer(sigma, alpha=alpha, eps=eps)
+    p = (sigma + eps) ** alpha
+    P = p / p.sum()  # Eq. (8)
+    N = len(sigma)
+    w_all = (N * P) ** -beta / ((N * P) ** -beta).max()  # Eq. (9), normalised over the whole buffer
+    batch = rb.sample(64, beta)
+    np.testing.assert_allclose(batch.weights.numpy(), w_all[batch.indices], rtol=1e-6)
+    assert batch.weights.dtype == torch.float32 and batch.weights.max() <= 1.0
+    # by hand for the largest priority: (sqrt(4)/sqrt(0.5))^-0.6 = 2^-0.9
+    assert w_all[3] == pytest.approx(2**-0.9, rel=1e-5)
+
+
+def test_new_transitions_get_the_max_priority_seen_so_far():
+    rb = ReplayBuffer(8, (1,), (1,), torch.device("cpu"), prioritized=True, alpha=0.7, eps=1e-6)
+    one = (np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1), np.zeros(1))
+    rb.add(*one)
+    assert rb.tree[0] == pytest.approx(1.0)  # starts at 1.0
+    rb.update_priorities(np.array([0]), np.array([3.0]))
+    rb.add(*one)
+    assert rb.tree[1] == pytest.approx((3.0 + 1e-6) ** 0.7)
+    rb.update_priorities(np.array([0, 1]), np.array([0.1, 0.2]))  # the max seen stays 3
+    rb.add(*one)
+    assert rb.tree[2] == pytest.approx((3.0 + 1e-6) ** 0.7)
+
+
+def test_wrap_around_overwrites_the_oldest_and_resets_its_priority():
+    rb = ReplayBuffer(5, (1,), (1,), torch.device("cpu"), prioritized=True, alpha=1.0)
+    for t in range(5):
+        rb.add(np.full((1, 1), t), np.full((1, 1), t + 1), np.zeros((1, 1)), np.array([t]), np.zeros(1))
+    rb.update_priorities(np.arange(5), np.array([0.1, 0.2, 0.3, 0.4, 9.0]))
+    rb.add(np.array([[5.0], [6.0]]), np.array([[6.0], [7.0]]), np.zeros((2, 1)), np.array([5, 6]), np.zeros(2))
+    assert len(rb) == 5 and rb.pos == 2
+    assert rb.obs[:, 0].tolist() == [5, 6, 2, 3, 4]
+    assert rb.rewards.tolist() == [5, 6, 2, 3, 4]
+    np.testing.assert_allclose(rb.tree[np.arange(5)], [9.0, 9.0, 0.3, 0.4, 9.0], rtol=1e-5)
+    assert rb.tree.total == pytest.approx(27.7, rel=1e-5)
+    assert_consistent(rb.tree)
+    assert set(rb.sample(256).indices.tolist()) <= set(range(5))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -0.5])
+def test_invalid_priorities_are_refused_and_not_written(bad):
+    rb = filled_buffer(np.ones(4))
+    before = rb.tree.sums.copy()
+    with pytest.raises(ValueError, match="NaN, inf or negative"):
+        rb.update_priorities(np.array([0, 1]), np.array([1.0, bad]))
+    np.testing.assert_array_equal(rb.tree.sums, before)
+
+
+def test_uniform_mode_has_the_same_interface():
+    rb = ReplayBuffer(10, (3,), (2,), torch.device("cpu"), prioritized=False, seed=0)
+    rb.add(np.ones((4, 3)), np.ones((4, 3)), np.ones((4, 2)), np.arange(4), np.array([0, 0, 1, 0]))
+    batch = rb.sample(32, beta=0.4)
+    assert batch.obs.shape == (32, 3) and batch.actions.shape == (32, 2) and batch.rewards.shape == (32,)
+    assert torch.equal(batch.weights, torch.ones(32)) and set(batch.indices.tolist()) <= {0, 1, 2, 3}
+    rb.update_priorities(batch.indices, np.full(32, np.nan))  # no priorities: nothing to check or store
+    counts = np.bincount(np.concatenate([rb.sample(256).indices for _ in range(40)]), minlength=4)
+    assert np.all(np.abs(counts / counts.sum() - 0.25) < 4 * np.sqrt(0.25 * 0.75 / counts.sum()))
