@@ -251,10 +251,11 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
         q1_next, _, _ = qf1_target(batch.next_obs, next_actions)
         q2_next, _, _ = qf2_target(batch.next_obs, next_actions)
         v_next = torch.min(q1_next, q2_next) - alpha * next_log_pi  # soft value of s'
-        # Eq. (4): the TD target uses MaCN's predicted reward, detached and averaged over the twins
+        # Eq. (4): the TD target uses MaCN's predicted reward, averaged over the twins and detached
+        # (computed under no_grad), so the Q loss trains no reward head
         reward = batch.rewards
         if r1 is not None and td_reward == "model":
-            reward = 0.5 * (r1 + r2).detach()
+            reward = 0.5 * (r1 + r2)
         target = reward + gamma * (1.0 - batch.terminations) * v_next
     delta_q = torch.stack([q1, q2]) - target
     squared = [delta_q.square()]

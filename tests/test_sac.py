@@ -1,0 +1,218 @@
+"""maper_sac.py: MaCN, the TD target and Eq. (10), episode-boundary handling, smoke runs, bad input."""
+
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+import maper_sac
+from common import ReplayBuffer
+from conftest import ROOT
+
+SCRIPT = str(ROOT / "maper_sac.py")
+
+
+# ---------------------------------------------------------------- MaCN
+@pytest.mark.parametrize("heads", [(True, True), (True, False), (False, True), (False, False)])
+def test_macn_output_shapes(heads):
+    critic = maper_sac.MaCN(5, 2, (16, 8), *heads)
+    q, r, s = critic(torch.zeros(7, 5), torch.zeros(7, 2))
+    assert q.shape == (7,)
+    assert (r.shape == (7,)) if heads[0] else r is None
+    assert (s.shape == (7, 5)) if heads[1] else s is None
+
+
+def test_macn_parameter_overhead_is_n_times_one_plus_state_dim():
+    obs_dim, action_dim, n = 11, 3, 300
+    plain = maper_sac.MaCN(obs_dim, action_dim, (400, n), False, False)
+    macn = maper_sac.MaCN(obs_dim, action_dim, (400, n), True, True)
+    weights = lambda m: sum(p.numel() for name, p in m.named_parameters() if name.endswith("weight"))
+    count = lambda m: sum(p.numel() for p in m.parameters())
+    assert weights(macn) - weights(plain) == n * (1 + obs_dim)  # the paper's N(1 + |S|)
+    assert count(macn) - count(plain) == (n + 1) * (1 + obs_dim)  # and one bias per extra output
+
+
+class Stub:
+    """A critic or actor with fixed outputs, so that the target and priorities can be done by hand."""
+
+    def __init__(self, *outputs):
+        self.outputs = [None if o is None else torch.tensor(o, dtype=torch.float32) for o in outputs]
+
+    def __call__(self, obs, actions):
+        return tuple(self.outputs)
+
+    def get_action(self, obs):
+        return torch.zeros(len(obs), 1), self.outputs[0], None
+
+
+def tiny_batch():
+    return SimpleNamespace(
+        obs=torch.zeros(2, 2), actions=torch.zeros(2, 1),
+        rewards=torch.tensor([2.0, -1.0]), terminations=torch.tensor([0.0, 1.0]),
+        next_obs=torch.tensor([[1.0, 0.0], [0.0, 1.0]]), weights=torch.ones(2),
+    )
+
+
+def tiny_critics():
+    qf1 = Stub([1.0, 2.0], [0.5, 0.0], [[1.0, 1.0], [0.0, 0.0]])
+    qf2 = Stub([2.0, 0.0], [1.5, 1.0], [[0.0, 1.0], [0.0, 2.0]])
+    return qf1, qf2, Stub([3.0, 1.0], None, None), Stub([2.0, 4.0], None, None), Stub([0.5, -0.5])
+
+
+def test_td_target_and_eq10_priorities_by_hand():
+    delta_q, squared, _ = maper_sac.critic_errors(*tiny_critics(), alpha=0.2, batch=tiny_batch(), gamma=0.9, td_reward="model")
+    # R_hat averaged over twins: [1.0, 0.5]; V(s') = min([3, 1], [2, 4]) - 0.2 * [0.5, -0.5] = [1.9, 1.1]
+    # target = R_hat + 0.9 * (1 - d) * V = [1.0 + 1.71, 0.5 + 0] = [2.71, 0.5]
+    np.testing.assert_allclose(delta_q.numpy(), [[1 - 2.71, 2 - 0.5], [2 - 2.71, 0 - 0.5]], rtol=1e-6)
+    np.testing.assert_allclose(squared[1].numpy(), [[1.5**2, 1.0], [0.5**2, 2.0**2]])  # (R_hat - r)^2
+    np.testing.assert_allclose(squared[2].numpy(), [[0.5, 0.5], [1.0, 0.5]])  # mean_dims (s'_hat - s')^2
+    xi = torch.tensor([1.0, 2.0, 0.5])
+    sigma = maper_sac.priorities(delta_q, squared, xi, "maper")
+    # Eq. (10) averaged over twins: Q [1.7141, 1.25] + 2 * R [1.25, 2.5] + 0.5 * T [0.75, 0.5]
+    np.testing.assert_allclose(sigma.numpy(), [1.7141 + 2.5 + 0.375, 1.25 + 5.0 + 0.25], rtol=1e-5)
+    np.testing.assert_allclose(maper_sac.priorities(delta_q, squared, xi, "per").numpy(), [1.21, 1.0], rtol=1e-5)
+
+
+def test_td_reward_real_uses_the_environment_reward():
+    delta_q, _, _ = maper_sac.critic_errors(*tiny_critics(), alpha=0.2, batch=tiny_batch(), gamma=0.9, td_reward="real")
+    np.testing.assert_allclose(delta_q[0].numpy(), [1 - 3.71, 2 + 1.0], rtol=1e-6)  # target [2 + 1.71, -1]
+
+
+def test_predicted_reward_is_detached_in_the_td_target():
+    torch.manual_seed(0)
+    obs_space = gym.spaces.Box(-1, 1, (1,))
+    qf1, qf2, t1, t2 = (maper_sac.MaCN(3, 1, (8,), True, True) for _ in range(4))
+    actor = maper_sac.Actor(3, obs_space, (8,))
+    batch = SimpleNamespace(obs=torch.randn(5, 3), actions=torch.rand(5, 1), rewards=torch.randn(5),
+                            terminations=torch.zeros(5), next_obs=torch.randn(5, 3))
+    delta_q, _, _ = maper_sac.critic_errors(qf1, qf2, t1, t2, actor, 0.1, batch, 0.9, "model")
+    delta_q[0].sum().backward()  # d(delta_Q)/d(theta) must be dQ/d(theta) alone
+    grad_td = [p.grad.clone() for p in qf1.parameters()]
+    qf1.zero_grad()
+    qf1(batch.obs, batch.actions)[0].sum().backward()
+    for g_td, p in zip(grad_td, qf1.parameters()):
+        torch.testing.assert_close(g_td, p.grad)
+
+
+# ---------------------------------------------------------------- episode boundaries
+class CountingEnv(gym.Env):
+    """obs = [episode number, step in the episode]; odd episodes terminate at step 3, the others are
+    truncated by the TimeLimit at step 5."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def __init__(self, render_mode=None):
+        self.episode, self.t = -1, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.episode, self.t = self.episode + 1, 0
+        return np.array([self.episode, 0], np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        terminated = self.episode % 2 == 1 and self.t == 3
+        return np.array([self.episode, self.t], np.float32), 1.0, terminated, False, {}
+
+
+def test_truncation_bootstraps_from_the_true_final_obs_and_no_transition_spans_two_episodes():
+    gym.register("tests/Counting-v0", entry_point=CountingEnv, max_episode_steps=5)
+    envs = maper_sac.make_envs("tests/Counting-v0", 3)
+    rb = ReplayBuffer(200, (2,), (1,), torch.device("cpu"))
+    obs, _ = envs.reset(seed=0)
+    for _ in range(40):
+        actions = envs.action_space.sample()
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+        rb.add(obs, maper_sac.real_next_obs(next_obs, infos), actions, rewards, terminations)
+        obs = next_obs
+    s, s_next, done = rb.obs[: len(rb)].numpy(), rb.next_obs[: len(rb)].numpy(), rb.terminations[: len(rb)].numpy()
+    assert len(rb) == 120
+    np.testing.assert_array_equal(s_next[:, 0], s[:, 0])  # the same episode on both sides
+    np.testing.assert_array_equal(s_next[:, 1], s[:, 1] + 1)  # and the next step of it
+    terminal = (s_next[:, 0] % 2 == 1) & (s_next[:, 1] == 3)
+    truncated = (s_next[:, 0] % 2 == 0) & (s_next[:, 1] == 5)
+    assert terminal.sum() > 5 and truncated.sum() > 5
+    np.testing.assert_array_equal(done, terminal.astype(np.float32))  # truncated steps are not terminal
+    envs.close()
+
+
+# ---------------------------------------------------------------- smoke runs
+SMOKE = ["--env-id", "Pendulum-v1", "--total-timesteps", "600", "--learning-starts", "200", "--batch-size", "32",
+         "--buffer-size", "1000", "--hidden-sizes", "32", "32", "--train-frequency", "50", "--gradient-steps", "20",
+         "--loss-window", "10", "--eval-frequency", "300", "--eval-episodes", "1", "--no-cuda"]
+COMMON_KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/qf_loss", "losses/actor_loss",
+               "losses/alpha", "losses/alpha_loss", "losses/td_error", "charts/xi_q", "charts/beta",
+               "charts/q_estimate", "eval/episodic_return"}
+HEAD_KEYS = {"reward": {"losses/reward_error", "charts/xi_r"}, "transition": {"losses/transition_error", "charts/xi_t"}}
+
+
+def run_script(tmp_path, *flags, check=True):
+    result = subprocess.run([sys.executable, SCRIPT, *flags], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    if check:
+        assert result.returncode == 0, result.stderr[-3000:]
+    return result
+
+
+def scalars(run_dir):
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    events.Reload()
+    return {tag: [e.value for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+
+
+@pytest.mark.parametrize("replay,heads", [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("per", "both"),
+                                          ("maper", "both"), ("maper", "reward"), ("maper", "transition")])
+def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
+    run_script(tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke", "--save-model")
+    logged = scalars(tmp_path / "runs" / "smoke")
+    expected = set(COMMON_KEYS)
+    for head, keys in HEAD_KEYS.items():
+        expected |= keys if heads in ("both", head) else set()
+        assert heads in ("both", head) or not keys & set(logged)  # no model error without its head
+    assert expected <= set(logged), expected - set(logged)
+    # 20 gradient steps at steps 250, ..., 600: 160 steps, 16 windows of 10
+    assert len(logged["losses/qf_loss"]) == 16
+    assert len(logged["eval/episodic_return"]) == 2  # at 300 and 600
+    for tag, values in logged.items():
+        assert np.all(np.isfinite(values)), tag
+    saved = torch.load(tmp_path / "runs" / "smoke" / "maper_sac.pt", weights_only=True)
+    assert saved["args"]["replay"] == replay and {"actor", "qf1", "qf2", "log_alpha"} <= set(saved)
+    actor = maper_sac.Actor(3, gym.spaces.Box(-2, 2, (1,)), (32, 32))
+    actor.load_state_dict(saved["actor"])
+
+
+def test_pybullet_humanoid_runs_with_gradient_steps(tmp_path):
+    run_script(tmp_path, "--env-id", "HumanoidBulletEnv-v0", "--total-timesteps", "300", "--learning-starts", "100",
+               "--batch-size", "32", "--buffer-size", "1000", "--hidden-sizes", "32", "32", "--train-frequency", "50",
+               "--gradient-steps", "10", "--loss-window", "10", "--eval-episodes", "0", "--run-name", "hum", "--no-cuda")
+    logged = scalars(tmp_path / "runs" / "hum")
+    assert len(logged["losses/qf_loss"]) == 4 and np.all(np.isfinite(logged["losses/transition_error"]))
+
+
+def test_same_seed_gives_the_same_returns(tmp_path):
+    returns = []
+    for name in ("a", "b"):
+        run_script(tmp_path, *SMOKE, "--seed", "3", "--run-name", name, "--eval-frequency", "0")
+        logged = scalars(tmp_path / "runs" / name)
+        returns.append(logged["charts/episodic_return"] + logged["eval/episodic_return"])
+    assert len(returns[0]) == 4 and returns[0] == returns[1]
+
+
+# ---------------------------------------------------------------- bad input
+@pytest.mark.parametrize("flags,message", [
+    (["--env-id", "CartPole-v1"], "continuous (Box) actions"),
+    (["--env-id", "NoSuchEnv-v0"], "unknown env id 'NoSuchEnv-v0'"),
+    (["--env-id", "Pendulum-v1", "--batch-size", "512", "--buffer-size", "100"], "larger than --buffer-size"),
+    (["--env-id", "Pendulum-v1", "--replay", "maper", "--model-heads", "none"], "needs at least one model head"),
+    (["--env-id", "Pendulum-v1", "--per-beta", "1.5"], "--per-beta must lie in [0, 1]"),
+    (["--env-id", "Pendulum-v1", "--per-alpha", "-1"], "--per-alpha must be >= 0"),
+])
+def test_bad_input_is_refused_at_start_up(tmp_path, flags, message):
+    result = run_script(tmp_path, *flags, check=False)
+    assert result.returncode != 0 and message in result.stderr, result.stderr[-2000:]
+    assert not (tmp_path / "runs").exists()  # nothing was started or written
