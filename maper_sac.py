@@ -274,11 +274,12 @@ def priorities(delta_q, squared, xi, replay: str):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
-def evaluate(actor, env, episodes: int, device) -> list:
-    """Returns of `episodes` episodes of the deterministic policy tanh(mu(s))."""
+def evaluate(actor, env, episodes: int, seed: int, device) -> list:
+    """Returns of `episodes` episodes of the deterministic policy tanh(mu(s)); episode i starts from
+    reset(seed=seed + i), so every evaluation of a run sees the same start states."""
     returns = []
-    for _ in range(episodes):
-        obs, _ = env.reset()
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
         done, total = False, 0.0
         while not done:
             with torch.no_grad():
@@ -294,7 +295,25 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     check_args(args)
     check_env(args.env_id)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    envs = make_envs(args.env_id, args.num_envs)
+    envs.action_space.seed(args.seed)
+    eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
+    if args.capture_video:  # the first episode of every evaluation
+        try:  # before anything is written
+            eval_env.reset(seed=args.seed)
+            eval_env.render()
+        except Exception as e:
+            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
+        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
+                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+
     if args.track:
         import wandb
 
@@ -302,19 +321,6 @@ if __name__ == "__main__":
                    config=vars(args), name=run_name, save_code=True)
     writer = SummaryWriter(f"runs/{run_name}")
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
-
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    torch.backends.cudnn.deterministic = args.torch_deterministic
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-
-    envs = make_envs(args.env_id, args.num_envs)
-    envs.action_space.seed(args.seed)
-    eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
-    if args.capture_video:
-        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}", episode_trigger=lambda e: e % max(1, args.eval_episodes) == 0)
-    eval_env.reset(seed=args.seed + 10_000)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))
 
@@ -434,14 +440,14 @@ if __name__ == "__main__":
                     window_stats.zero_()
 
         if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-            returns = evaluate(actor, eval_env, args.eval_episodes, device)
+            returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
             writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
             next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
         progress.update(args.num_envs)
     progress.close()
 
     if args.eval_episodes > 0 and last_eval_step != global_step:
-        returns = evaluate(actor, eval_env, args.eval_episodes, device)  # the final policy
+        returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
         writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
     if args.save_model:
         path = f"runs/{run_name}/{args.exp_name}.pt"

@@ -203,6 +203,14 @@ def test_same_seed_gives_the_same_returns(tmp_path):
     assert len(returns[0]) == 4 and returns[0] == returns[1]
 
 
+def test_capture_video_records_the_first_episode_of_every_evaluation(tmp_path):
+    run_script(tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", "400", "--learning-starts", "300",
+               "--batch-size", "32", "--hidden-sizes", "16", "16", "--eval-frequency", "200", "--eval-episodes", "2",
+               "--capture-video", "--run-name", "video", "--no-cuda")
+    videos = sorted(p.name for p in (tmp_path / "videos" / "video").glob("*.mp4"))
+    assert videos == ["rl-video-episode-0.mp4", "rl-video-episode-2.mp4"]  # evaluations at 200 and 400
+
+
 # ---------------------------------------------------------------- bad input
 @pytest.mark.parametrize("flags,message", [
     (["--env-id", "CartPole-v1"], "continuous (Box) actions"),

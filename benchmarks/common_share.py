@@ -1,0 +1,94 @@
+"""How much of a gradient step `common/` costs: the prioritised buffer's sample and priority update
+and the loss-weight bookkeeping, timed alone at the sizes of maper_sac.py on HumanoidBulletEnv-v0
+(1e6 capacity, 44-dim states, 17-dim actions, batch 256), on the CPU.
+
+With --results pointing at a speed benchmark's results.csv (benchmarks/run.py, 64 gradient steps per
+64 env steps, so one gradient step per env step), it also reports common/'s share of the time per
+step, 1 / (steps per second), for each mode there.
+
+  python benchmarks/common_share.py --results benchmarks/results/sac_humanoid_speed/results.csv
+"""
+
+import argparse
+import csv
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import DynamicLossWeights, ReplayBuffer  # noqa: E402
+
+
+def time_per_call(fn, repeats: int) -> float:
+    fn()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", type=Path, help="results.csv of a speed benchmark with 64/64 steps")
+    parser.add_argument("--stored", type=int, default=200_000, help="transitions in the buffer")
+    parser.add_argument("--repeats", type=int, default=2000)
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    device = torch.device("cpu")
+    buffers = {}
+    for prioritized in (False, True):
+        rb = ReplayBuffer(1_000_000, (44,), (17,), device, prioritized=prioritized, alpha=0.7, seed=0)
+        for _ in range(args.stored // 10_000):
+            n = 10_000
+            rb.add(rng.standard_normal((n, 44)), rng.standard_normal((n, 44)), rng.uniform(-1, 1, (n, 17)),
+                   rng.standard_normal(n), np.zeros(n))
+        buffers[prioritized] = rb
+    buffers[True].update_priorities(np.arange(args.stored), rng.exponential(size=args.stored))  # a spread
+    weights = DynamicLossWeights(3)
+    sigma = torch.rand(256).exp()
+    losses = torch.rand(3)
+
+    def prioritized_step():
+        batch = buffers[True].sample(256, 0.5)
+        buffers[True].update_priorities(batch.indices, sigma)
+        weights.add(losses)
+
+    def uniform_step():
+        buffers[False].sample(256, 0.5)
+        weights.add(losses)
+
+    timings = {
+        "uniform: sample + loss weights": time_per_call(uniform_step, args.repeats),
+        "prioritised: sample + update_priorities + loss weights": time_per_call(prioritized_step, args.repeats),
+        "prioritised: sample alone": time_per_call(lambda: buffers[True].sample(256, 0.5), args.repeats),
+        "add one transition (prioritised)": time_per_call(
+            lambda: buffers[True].add(np.zeros((1, 44)), np.zeros((1, 44)), np.zeros((1, 17)), np.zeros(1),
+                                      np.zeros(1)), args.repeats),
+    }
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {len(buffers[True])} stored of 1e6\n")
+    print("| common/ per gradient step | µs |\n|---|---|")
+    for name, seconds in timings.items():
+        print(f"| {name} | {seconds * 1e6:.0f} |")
+
+    if args.results:
+        sps = defaultdict(list)
+        with open(args.results) as f:
+            for row in csv.DictReader(f):
+                if row["sps"]:
+                    sps[row["mode"]].append(float(row["sps"]))
+        per_step = timings["prioritised: sample + update_priorities + loss weights"] + timings["add one transition (prioritised)"]
+        uniform = timings["uniform: sample + loss weights"]
+        print("\n| mode | time per step (1/SPS), ms | common/ per step, ms | share |\n|---|---|---|---|")
+        for mode, values in sps.items():
+            step = 1.0 / np.mean(values)
+            mine = uniform if mode in ("uniform", "macn") else per_step
+            print(f"| {mode} | {step * 1e3:.2f} | {mine * 1e3:.3f} | {mine / step:.1%} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""One benchmark runner for every script (SPEC.md section 6).
+
+Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
+each run's TensorBoard scalars, and writes to --out:
+  results.csv   one row per run: final evaluation return, steps per second, wall-clock seconds
+  results.md    mean ± std over seeds per env and mode (and time per step relative to --ratio-to)
+  curves.png    eval/episodic_return against env steps, mean with the seed spread shaded
+
+Runs are queued seed by seed with the modes innermost, so with --workers 1 the variants are
+interleaved in time, as speed comparisons need. `launch` is the only function that starts a run:
+replace it to send runs to a cluster (Ray, Slurm) and keep the rest.
+
+Example (the README's learning check):
+  python benchmarks/run.py --script maper_sac.py --env-ids Pendulum-v1 --modes uniform per maper \
+      --seeds 1 2 3 --total-timesteps 20000 --out benchmarks/results/sac_pendulum \
+      --extra="--train-frequency 1 --gradient-steps 1 --learning-starts 1000"
+"""
+
+import argparse
+import csv
+import os
+import shlex
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# a replay mode is a set of flags; the original algorithm with each sampler, MaCN alone, MaCN + PER, MaPER
+MODES = {
+    "uniform": "--replay uniform --model-heads none",
+    "per": "--replay per --model-heads none",
+    "macn": "--replay uniform --model-heads both",
+    "macn-per": "--replay per --model-heads both",
+    "maper": "--replay maper --model-heads both",
+    "maper-reward": "--replay maper --model-heads reward",
+    "maper-transition": "--replay maper --model-heads transition",
+    "maper-fixed": "--replay maper --loss-weighting fixed",
+}
+
+
+def launch(command: list, cwd: Path, log: Path, threads: int) -> int:
+    """Run one training run to completion with `threads` CPU threads; stdout and stderr go to `log`."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    with open(log, "w") as f:
+        return subprocess.run(command, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT).returncode
+
+
+def read_scalars(run_dir: Path) -> dict:
+    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    events.Reload()
+    return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+
+
+def mean_std(values) -> str:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    if not values:
+        return "n/a"
+    return f"{np.mean(values):.1f} ± {np.std(values):.1f}" if len(values) > 1 else f"{values[0]:.1f}"
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--script", required=True, help="e.g. maper_sac.py")
+    parser.add_argument("--env-ids", nargs="+", required=True)
+    parser.add_argument("--modes", nargs="+", default=["uniform", "per", "maper"], help=f"from {sorted(MODES)}")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--total-timesteps", type=int, required=True)
+    parser.add_argument("--extra", default="", help="flags passed to every run, as one string")
+    parser.add_argument("--workers", type=int, default=os.cpu_count(), help="runs at once (1 for timings)")
+    parser.add_argument("--ratio-to", default=None, help="report time per step relative to this mode")
+    parser.add_argument("--out", type=Path, required=True, help="folder for runs/, logs/ and the results")
+    args = parser.parse_args()
+    unknown = [m for m in args.modes if m not in MODES]
+    if unknown:
+        parser.error(f"unknown modes {unknown}; choose from {sorted(MODES)}")
+    if args.ratio_to and args.ratio_to not in args.modes:
+        parser.error(f"--ratio-to {args.ratio_to} is not one of --modes")
+    script = ROOT / args.script
+    if not script.exists():
+        parser.error(f"no script {script}")
+
+    out = args.out.resolve()
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    runs = []  # seeds outer, modes inner: interleaved in time
+    for env_id in args.env_ids:
+        for seed in args.seeds:
+            for mode in args.modes:
+                name = f"{env_id.replace('/', '_')}__{mode}__{seed}"
+                command = [sys.executable, str(script), "--env-id", env_id, "--seed", str(seed),
+                           "--total-timesteps", str(args.total_timesteps), "--run-name", name,
+                           *shlex.split(MODES[mode]), *shlex.split(args.extra)]
+                runs.append(dict(env_id=env_id, mode=mode, seed=seed, name=name, command=command))
+
+    def run_one(run):
+        start = time.time()
+        threads = max(1, (os.cpu_count() or 1) // args.workers)  # no oversubscribed cores
+        code = launch(run["command"], out, out / "logs" / f"{run['name']}.log", threads)
+        run["wall_s"], run["returncode"] = time.time() - start, code
+        print(f"{run['name']}: exit {code} after {run['wall_s']:.0f} s", flush=True)
+        return run
+
+    print(f"{len(runs)} runs, {args.workers} at a time, into {out}", flush=True)
+    with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        runs = list(pool.map(run_one, runs))
+
+    for run in runs:
+        scalars = read_scalars(out / "runs" / run["name"]) if (out / "runs" / run["name"]).exists() else {}
+        run["curve"] = scalars.get("eval/episodic_return", [])
+        run["final_eval"] = run["curve"][-1][1] if run["curve"] else None
+        run["sps"] = scalars["charts/SPS"][-1][1] if "charts/SPS" in scalars else None
+
+    columns = ["env_id", "mode", "seed", "final_eval", "sps", "wall_s", "returncode"]
+    with open(out / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(runs)
+
+    command = "python benchmarks/run.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    lines = [f"`{command}`", "", "| env | mode | seeds | final eval return | steps/s after learning starts |"
+             + (f" time per step / {args.ratio_to} |" if args.ratio_to else ""),
+             "|---|---|---|---|---|" + ("---|" if args.ratio_to else "")]
+    for env_id in args.env_ids:
+        base = [r["sps"] for r in runs if r["env_id"] == env_id and r["mode"] == args.ratio_to and r["sps"]]
+        for mode in args.modes:
+            group = [r for r in runs if r["env_id"] == env_id and r["mode"] == mode]
+            sps = [r["sps"] for r in group if r["sps"]]
+            row = (f"| {env_id} | {mode} | {sum(r['returncode'] == 0 for r in group)}/{len(group)} | "
+                   f"{mean_std([r['final_eval'] for r in group])} | {mean_std(sps)} |")
+            if args.ratio_to:
+                row += f" {np.mean(base) / np.mean(sps):.3f} |" if base and sps else " n/a |"
+            lines.append(row)
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, axes = plt.subplots(1, len(args.env_ids), figsize=(5 * len(args.env_ids), 3.6), squeeze=False)
+    for ax, env_id in zip(axes[0], args.env_ids):
+        for mode in args.modes:
+            curves = [r["curve"] for r in runs if r["env_id"] == env_id and r["mode"] == mode and r["curve"]]
+            if not curves:
+                continue
+            length = min(len(c) for c in curves)
+            steps = np.array([s for s, _ in curves[0][:length]])
+            values = np.array([[v for _, v in c[:length]] for c in curves])
+            ax.plot(steps, values.mean(0), label=mode)
+            ax.fill_between(steps, values.mean(0) - values.std(0), values.mean(0) + values.std(0), alpha=0.2)
+        ax.set(title=env_id, xlabel="environment steps", ylabel="eval/episodic_return")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
