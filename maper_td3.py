@@ -1,0 +1,443 @@
+# TD3 with a Model-augmented Critic Network (MaCN) and Model-augmented Prioritized Experience Replay
+# (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; the decisions it leaves open are
+# in README.md. Run: python maper_td3.py --env-id HumanoidBulletEnv-v0
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, Optional
+
+import gymnasium as gym
+import numpy as np
+import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
+import torch
+import torch.nn as nn
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from common import DynamicLossWeights, ReplayBuffer
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    run_name: Optional[str] = None
+    """folder under runs/ for TensorBoard and the saved model (default: {env}__{exp_name}__{seed}__{time})"""
+    seed: int = 1
+    """seed of the experiment: the same seed gives the same run on CPU"""
+    torch_deterministic: bool = True
+    """sets `torch.backends.cudnn.deterministic`"""
+    cuda: bool = True
+    """use a GPU when there is one (everything runs on CPU without one)"""
+    track: bool = False
+    """log to Weights & Biases as well as TensorBoard"""
+    wandb_project_name: str = "maper"
+    """the Weights & Biases project"""
+    wandb_entity: Optional[str] = None
+    """the Weights & Biases entity (team)"""
+    capture_video: bool = False
+    """record the first episode of every evaluation to videos/{run_name}"""
+    save_model: bool = False
+    """write the networks and the arguments to runs/{run_name}/{exp_name}.pt at the end"""
+
+    # Algorithm: TD3 (Fujimoto et al. 2018) with the paper's Table B.1 settings
+    env_id: str = "HumanoidBulletEnv-v0"
+    """a continuous-control gymnasium id: PyBullet *BulletEnv-v0, MuJoCo (Hopper-v5, ...), Pendulum-v1"""
+    total_timesteps: int = 1_000_000
+    """total environment steps (over all vector envs)"""
+    num_envs: int = 1
+    """number of parallel environments collecting experience"""
+    buffer_size: int = 1_000_000
+    """replay buffer capacity"""
+    gamma: float = 0.98
+    """discount factor"""
+    tau: float = 0.02
+    """target network soft-update coefficient, applied with every actor update"""
+    batch_size: int = 100
+    """transitions per gradient step"""
+    learning_starts: int = 10_000
+    """environment steps of uniformly random actions before learning starts"""
+    learning_rate: float = 1e-3
+    """Adam learning rate of actor and critics"""
+    hidden_sizes: tuple[int, ...] = (400, 300)
+    """hidden layers of actor and critics"""
+    train_frequency: int = 64
+    """environment steps between two bursts of gradient steps (the paper's replay period)"""
+    gradient_steps: int = 64
+    """gradient steps per burst"""
+    policy_frequency: int = 2
+    """critic updates per actor (and target) update: TD3's delayed policy update"""
+    exploration_noise: float = 0.1
+    """std of the Gaussian exploration noise, as a fraction of the action range's half-width"""
+    policy_noise: float = 0.2
+    """std of the target policy smoothing noise (same units)"""
+    noise_clip: float = 0.5
+    """the target policy smoothing noise is clipped to [-noise_clip, noise_clip] (same units)"""
+
+    # MaCN and MaPER (SPEC.md section 2)
+    replay: Literal["uniform", "per", "maper"] = "maper"
+    """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10))"""
+    model_heads: Literal["both", "reward", "transition", "none"] = "both"
+    """MaCN's model heads; `none` is TD3's original critic"""
+    loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
+    """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
+    td_reward: Literal["model", "real"] = "model"
+    """reward in the TD target, Eq. (4): MaCN's predicted reward (detached) or the real one"""
+    per_alpha: float = 0.7
+    """priority exponent alpha, Eq. (8)"""
+    per_beta: float = 0.4
+    """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 over the run"""
+    per_eps: float = 1e-6
+    """added to every raw priority: p = (sigma + eps)^alpha"""
+    dwa_temperature: float = 50.0
+    """temperature T of the dynamic weight averaging"""
+    loss_window: int = 64
+    """gradient steps per update window of the dynamic loss weights (64 = one burst by default)"""
+
+    # Evaluation
+    eval_frequency: int = 10_000
+    """environment steps between evaluations of the deterministic policy (0: only at the end)"""
+    eval_episodes: int = 10
+    """episodes per evaluation (0: no evaluation)"""
+
+
+def fail(message: str):
+    """Stop at start-up with a clear message and exit code 1: nothing has been run or written."""
+    raise SystemExit(f"maper_td3.py: error: {message}")
+
+
+def check_args(args: Args):
+    if args.total_timesteps < 1 or args.num_envs < 1 or args.buffer_size < 1 or args.batch_size < 1:
+        fail("--total-timesteps, --num-envs, --buffer-size and --batch-size must all be positive")
+    if args.batch_size > args.buffer_size:
+        fail(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    if args.learning_starts < 0 or args.gradient_steps < 1 or args.loss_window < 1:
+        fail("--learning-starts must be >= 0, --gradient-steps and --loss-window >= 1")
+    if args.train_frequency < 1 or args.train_frequency % args.num_envs:
+        fail(f"--train-frequency {args.train_frequency} must be a positive multiple of --num-envs {args.num_envs}")
+    if not (0 <= args.gamma <= 1 and 0 < args.tau <= 1 and args.learning_rate > 0):
+        fail("need 0 <= --gamma <= 1, 0 < --tau <= 1 and --learning-rate > 0")
+    if not args.hidden_sizes or min(args.hidden_sizes) < 1:
+        fail("--hidden-sizes needs at least one positive layer width")
+    if args.per_alpha < 0:
+        fail(f"--per-alpha must be >= 0 (0 is uniform sampling), got {args.per_alpha}")
+    if not 0 <= args.per_beta <= 1:
+        fail(f"--per-beta must lie in [0, 1], got {args.per_beta}")
+    if args.per_eps <= 0 or args.dwa_temperature <= 0:
+        fail("--per-eps and --dwa-temperature must be positive")
+    if args.replay == "maper" and args.model_heads == "none":
+        fail("--replay maper needs at least one model head: use --model-heads both|reward|transition, "
+             "or --replay uniform|per for TD3's original critic")
+    if args.eval_frequency < 0 or args.eval_episodes < 0:
+        fail("--eval-frequency and --eval-episodes must be >= 0")
+    if args.policy_frequency < 1 or min(args.exploration_noise, args.policy_noise, args.noise_clip) < 0:
+        fail("--policy-frequency must be >= 1 and the noise settings >= 0")
+
+
+def check_env(env_id: str):
+    """Refuse an unknown id or an env TD3 cannot drive, before anything runs."""
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as e:
+        fail(f"unknown env id {env_id!r} ({e}). maper_td3.py takes continuous-control ids such as "
+             "HumanoidBulletEnv-v0, HopperBulletEnv-v0, Hopper-v5 or Pendulum-v1")
+    env = gym.make(env_id)
+    obs_space, act_space = env.observation_space, env.action_space
+    env.close()
+    if not isinstance(act_space, gym.spaces.Box):
+        fail(f"{env_id} has a {act_space} action space; TD3 needs continuous (Box) actions. "
+             "Use maper_rainbow.py for discrete actions, or a continuous env such as Pendulum-v1")
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        fail(f"{env_id} has observations {obs_space}; maper_td3.py needs a flat vector (Box of rank 1). "
+             "Use maper_rainbow.py for Atari images")
+
+
+def make_env(env_id: str, render_mode: Optional[str] = None):
+    def thunk():
+        return gym.make(env_id, render_mode=render_mode)
+
+    return thunk
+
+
+def make_envs(env_id: str, num_envs: int) -> gym.vector.VectorEnv:
+    """The training envs. SAME_STEP autoreset: the step that ends an episode already returns the reset
+    observation and puts the true last one in infos["final_obs"] (gymnasium 1.x's default, NEXT_STEP,
+    would instead hand over a step from the last observation of one episode to the first of the next)."""
+    envs = gym.vector.SyncVectorEnv([make_env(env_id) for _ in range(num_envs)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    return gym.wrappers.vector.RecordEpisodeStatistics(envs)
+
+
+def real_next_obs(next_obs: np.ndarray, infos: dict) -> np.ndarray:
+    """s_{t+1} of every env. With AutoresetMode.SAME_STEP an env whose episode just ended (terminated
+    or truncated) returns its reset observation; the true last observation is in infos["final_obs"],
+    and a truncated step must bootstrap from it (SPEC.md section 4)."""
+    if "_final_obs" not in infos:
+        return next_obs
+    done = infos["_final_obs"]
+    real = next_obs.copy()
+    real[done] = np.stack(infos["final_obs"][done])
+    return real
+
+
+def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
+    layers, width = [], in_dim
+    for h in hidden_sizes:
+        layers += [nn.Linear(width, h), nn.ReLU()]
+        width = h
+    return nn.Sequential(*layers, nn.Linear(width, out_dim))
+
+
+class MaCN(nn.Module):
+    """Model-augmented critic C(s, a) = (Q, R, T), Sec. 2.2: one trunk, and the last linear layer
+    outputs [Q, R_hat, s'_hat] (only the heads that are on). With both heads the extra weights are
+    exactly N(1 + |S|) for N units in the last hidden layer (plus 1 + |S| biases)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes, reward_head: bool, transition_head: bool):
+        super().__init__()
+        self.reward_head, self.transition_head = reward_head, transition_head
+        self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + int(reward_head) + obs_dim * int(transition_head))
+
+    def forward(self, obs, actions):
+        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None."""
+        out = self.net(torch.cat([obs, actions], 1))
+        q = out[:, 0]
+        r_hat = out[:, 1] if self.reward_head else None
+        s_hat = out[:, 1 + int(self.reward_head):] if self.transition_head else None
+        return q, r_hat, s_hat
+
+
+class Actor(nn.Module):
+    """Deterministic policy: a = tanh(f(s)) rescaled to the action bounds."""
+
+    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, hidden_sizes):
+        super().__init__()
+        self.net = mlp(obs_dim, hidden_sizes, int(np.prod(action_space.shape)))
+        high, low = np.asarray(action_space.high, np.float32), np.asarray(action_space.low, np.float32)
+        self.register_buffer("action_scale", torch.tensor((high - low) / 2.0))
+        self.register_buffer("action_bias", torch.tensor((high + low) / 2.0))
+
+    def forward(self, obs):
+        return torch.tanh(self.net(obs)) * self.action_scale + self.action_bias
+
+
+def critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch, gamma: float, td_reward: str,
+                  policy_noise: float, noise_clip: float):
+    """Per-sample errors of both twin critics on a batch.
+
+    Returns delta_q (2, B), Eq. (4), and the squared errors of the components that are on, stacked
+    as (K, 2, B) in the order Q, R, T: delta_q^2, delta_r^2 = (R_hat - r)^2 and
+    mean_dims((s'_hat - s')^2), and Q(s, a) of the first critic for logging.
+    """
+    q1, r1, s1 = qf1(batch.obs, batch.actions)
+    q2, r2, s2 = qf2(batch.obs, batch.actions)
+    with torch.no_grad():
+        # target policy smoothing: clipped Gaussian noise on the target action, kept within bounds
+        scale, bias = actor_target.action_scale, actor_target.action_bias
+        noise = (torch.randn_like(batch.actions) * policy_noise).clamp(-noise_clip, noise_clip) * scale
+        next_actions = torch.max(torch.min(actor_target(batch.next_obs) + noise, bias + scale), bias - scale)
+        q1_next, _, _ = qf1_target(batch.next_obs, next_actions)
+        q2_next, _, _ = qf2_target(batch.next_obs, next_actions)
+        v_next = torch.min(q1_next, q2_next)  # clipped double Q
+        # Eq. (4): the TD target uses MaCN's predicted reward, averaged over the twins and detached
+        # (computed under no_grad), so the Q loss trains no reward head
+        reward = batch.rewards
+        if r1 is not None and td_reward == "model":
+            reward = 0.5 * (r1 + r2)
+        target = reward + gamma * (1.0 - batch.terminations) * v_next
+    delta_q = torch.stack([q1, q2]) - target
+    squared = [delta_q.square()]
+    if r1 is not None:  # delta_R = R_hat(s, a) - r
+        squared.append((torch.stack([r1, r2]) - batch.rewards).square())
+    if s1 is not None:  # delta_T = T(s, a) - s', its square averaged over state dimensions
+        squared.append(torch.stack([(s1 - batch.next_obs).square().mean(1), (s2 - batch.next_obs).square().mean(1)]))
+    return delta_q, torch.stack(squared), q1
+
+
+def priorities(delta_q, squared, xi, replay: str):
+    """Raw priority sigma_i per sampled transition, averaged over the twin critics.
+    PER: |delta_Q| (Schaul et al.). MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
+    if replay == "per":
+        return delta_q.abs().mean(0)
+    return (xi[:, None] * squared.mean(1)).sum(0)
+
+
+def evaluate(actor, env, episodes: int, seed: int, device) -> list:
+    """Returns of `episodes` episodes of the policy without exploration noise; episode i starts from
+    reset(seed=seed + i), so every evaluation of a run sees the same start states."""
+    returns = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, total = False, 0.0
+        while not done:
+            with torch.no_grad():
+                action = actor(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+            obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return returns
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    check_args(args)
+    check_env(args.env_id)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    envs = make_envs(args.env_id, args.num_envs)
+    envs.action_space.seed(args.seed)
+    eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
+    if args.capture_video:  # the first episode of every evaluation
+        try:  # before anything is written
+            eval_env.reset(seed=args.seed)
+            eval_env.render()
+        except Exception as e:
+            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
+        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
+                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    action_dim = int(np.prod(envs.single_action_space.shape))
+
+    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
+    actor = Actor(obs_dim, envs.single_action_space, args.hidden_sizes).to(device)
+    actor_target = Actor(obs_dim, envs.single_action_space, args.hidden_sizes).to(device)
+    actor_target.load_state_dict(actor.state_dict())
+    qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target.load_state_dict(qf1.state_dict())
+    qf2_target.load_state_dict(qf2.state_dict())
+    q_optimizer = torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=args.learning_rate)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+    online_params = [*actor.parameters(), *qf1.parameters(), *qf2.parameters()]
+    target_params = [*actor_target.parameters(), *qf1_target.parameters(), *qf2_target.parameters()]
+
+    rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
+                      prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps, seed=args.seed)
+    components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
+    loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
+    xi = torch.ones(len(components), device=device)
+    # logged as means over each update window: summed on the device, read once per window
+    stats_names = ["losses/qf_loss", "losses/actor_loss", "charts/q_estimate"]
+    stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    window_stats = torch.zeros(len(stats_names), device=device)
+
+    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    obs, _ = envs.reset(seed=args.seed)
+    iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
+    train_every = args.train_frequency // args.num_envs
+    next_eval = args.eval_frequency if args.eval_frequency > 0 else None
+    last_eval_step = None
+    progress = tqdm(total=iterations * args.num_envs, unit="step", mininterval=2.0, disable=None)
+    global_step, critic_updates = 0, 0
+    actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
+    for iteration in range(1, iterations + 1):
+        global_step += args.num_envs
+        if global_step <= args.learning_starts:
+            actions = envs.action_space.sample()
+        else:
+            with torch.no_grad():
+                actions = actor(torch.as_tensor(obs, dtype=torch.float32, device=device))
+                actions += torch.randn_like(actions) * args.exploration_noise * actor.action_scale
+            actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
+
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+        if "episode" in infos:
+            for i in np.flatnonzero(infos["_episode"]):
+                writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
+                progress.set_postfix(episodic_return=f"{infos['episode']['r'][i]:.1f}", refresh=False)
+        # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
+        # step bootstraps, a terminal one does not, and no stored transition spans two episodes
+        rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+        obs = next_obs
+
+        if global_step > args.learning_starts and iteration % train_every == 0:
+            if learning_start_time is None:
+                learning_start_time, learning_start_step = time.time(), global_step
+            for _ in range(args.gradient_steps):
+                beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
+                w = batch.weights
+                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
+                                                           args.gamma, args.td_reward, args.policy_noise, args.noise_clip)
+                component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                q_optimizer.zero_grad()
+                qf_loss.backward()
+                q_optimizer.step()
+                critic_updates += 1
+
+                # delayed policy update: the actor and all targets every `policy_frequency` critic
+                # updates; the actor's loss is importance-weighted too (Algorithm 1, line 8)
+                if critic_updates % args.policy_frequency == 0:
+                    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                    q1_pi, _, _ = qf1(batch.obs, actor(batch.obs))
+                    actor_loss = -(w * q1_pi).mean()
+                    actor_optimizer.zero_grad()
+                    actor_loss.backward()
+                    actor_optimizer.step()
+                    qf1.requires_grad_(True)
+                    with torch.no_grad():
+                        for p, tp in zip(online_params, target_params):
+                            tp.lerp_(p, args.tau)
+
+                with torch.no_grad():
+                    # Algorithm 1, line 9: new priorities of the sampled transitions
+                    if args.replay != "uniform":
+                        rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay))
+                    loss_weights.add(component_losses)
+                    window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
+                        torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),
+                        squared.mean((1, 2))])
+
+                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                    xi_values = loss_weights.end_window()
+                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                    for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                        writer.add_scalar(name, value, global_step)
+                    for c, value in zip(components, xi_values):
+                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                    writer.add_scalar("charts/beta", beta, global_step)
+                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                    writer.add_scalar("charts/SPS", sps, global_step)
+                    window_stats.zero_()
+
+        if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
+            returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
+            writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+            next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+        progress.update(args.num_envs)
+    progress.close()
+
+    if args.eval_episodes > 0 and last_eval_step != global_step:
+        returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
+        writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+    if args.save_model:
+        path = f"runs/{run_name}/{args.exp_name}.pt"
+        torch.save({"actor": actor.state_dict(), "qf1": qf1.state_dict(), "qf2": qf2.state_dict(),
+                    "actor_optimizer": actor_optimizer.state_dict(), "q_optimizer": q_optimizer.state_dict(),
+                    "args": asdict(args)}, path)
+        print(f"model saved to {path}", file=sys.stderr)
+    print(f"done: {global_step} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
+    envs.close()
+    eval_env.close()
+    writer.close()
