@@ -1,6 +1,6 @@
 # SAC with a Model-augmented Critic Network (MaCN) and Model-augmented Prioritized Experience Replay
-# (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; decisions to ../shared/SPEC.md.
-# Run: python maper_sac.py --env-id HumanoidBulletEnv-v0
+# (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; the decisions it leaves open are
+# in README.md. Run: python maper_sac.py --env-id HumanoidBulletEnv-v0
 import os
 import random
 import sys
@@ -13,7 +13,6 @@ import numpy as np
 import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
@@ -169,7 +168,7 @@ def make_envs(env_id: str, num_envs: int) -> gym.vector.VectorEnv:
 def real_next_obs(next_obs: np.ndarray, infos: dict) -> np.ndarray:
     """s_{t+1} of every env. With AutoresetMode.SAME_STEP an env whose episode just ended (terminated
     or truncated) returns its reset observation; the true last observation is in infos["final_obs"],
-    and a truncated step must bootstrap from it (SPEC.md section 4)."""
+    and a truncated step must bootstrap from it."""
     if "_final_obs" not in infos:
         return next_obs
     done = infos["_final_obs"]
@@ -452,7 +451,8 @@ if __name__ == "__main__":
     if args.save_model:
         path = f"runs/{run_name}/{args.exp_name}.pt"
         torch.save({"actor": actor.state_dict(), "qf1": qf1.state_dict(), "qf2": qf2.state_dict(),
-                    "log_alpha": log_alpha.detach().cpu(), "args": asdict(args)}, path)
+                    "log_alpha": log_alpha.detach().cpu(), "actor_optimizer": actor_optimizer.state_dict(),
+                    "q_optimizer": q_optimizer.state_dict(), "args": asdict(args)}, path)
         print(f"model saved to {path}", file=sys.stderr)
     print(f"done: {global_step} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
     envs.close()

@@ -174,7 +174,7 @@ def make_envs(env_id: str, num_envs: int) -> gym.vector.VectorEnv:
 def real_next_obs(next_obs: np.ndarray, infos: dict) -> np.ndarray:
     """s_{t+1} of every env. With AutoresetMode.SAME_STEP an env whose episode just ended (terminated
     or truncated) returns its reset observation; the true last observation is in infos["final_obs"],
-    and a truncated step must bootstrap from it (SPEC.md section 4)."""
+    and a truncated step must bootstrap from it."""
     if "_final_obs" not in infos:
         return next_obs
     done = infos["_final_obs"]

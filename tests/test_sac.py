@@ -1,20 +1,16 @@
 """maper_sac.py: MaCN, the TD target and Eq. (10), episode-boundary handling, smoke runs, bad input."""
 
-import subprocess
-import sys
 from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+import helpers
 import maper_sac
 from common import ReplayBuffer
-from conftest import ROOT
-
-SCRIPT = str(ROOT / "maper_sac.py")
+from helpers import SMOKE, check_episode_boundaries, expected_keys, scalars
 
 
 # ---------------------------------------------------------------- MaCN
@@ -100,69 +96,18 @@ def test_predicted_reward_is_detached_in_the_td_target():
 
 
 # ---------------------------------------------------------------- episode boundaries
-class CountingEnv(gym.Env):
-    """obs = [episode number, step in the episode]; odd episodes terminate at step 3, the others are
-    truncated by the TimeLimit at step 5."""
-
-    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
-    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
-
-    def __init__(self, render_mode=None):
-        self.episode, self.t = -1, 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.episode, self.t = self.episode + 1, 0
-        return np.array([self.episode, 0], np.float32), {}
-
-    def step(self, action):
-        self.t += 1
-        terminated = self.episode % 2 == 1 and self.t == 3
-        return np.array([self.episode, self.t], np.float32), 1.0, terminated, False, {}
-
-
 def test_truncation_bootstraps_from_the_true_final_obs_and_no_transition_spans_two_episodes():
-    gym.register("tests/Counting-v0", entry_point=CountingEnv, max_episode_steps=5)
-    envs = maper_sac.make_envs("tests/Counting-v0", 3)
-    rb = ReplayBuffer(200, (2,), (1,), torch.device("cpu"))
-    obs, _ = envs.reset(seed=0)
-    for _ in range(40):
-        actions = envs.action_space.sample()
-        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-        rb.add(obs, maper_sac.real_next_obs(next_obs, infos), actions, rewards, terminations)
-        obs = next_obs
-    s, s_next, done = rb.obs[: len(rb)].numpy(), rb.next_obs[: len(rb)].numpy(), rb.terminations[: len(rb)].numpy()
-    assert len(rb) == 120
-    np.testing.assert_array_equal(s_next[:, 0], s[:, 0])  # the same episode on both sides
-    np.testing.assert_array_equal(s_next[:, 1], s[:, 1] + 1)  # and the next step of it
-    terminal = (s_next[:, 0] % 2 == 1) & (s_next[:, 1] == 3)
-    truncated = (s_next[:, 0] % 2 == 0) & (s_next[:, 1] == 5)
-    assert terminal.sum() > 5 and truncated.sum() > 5
-    np.testing.assert_array_equal(done, terminal.astype(np.float32))  # truncated steps are not terminal
-    envs.close()
+    check_episode_boundaries(maper_sac.make_envs, maper_sac.real_next_obs, ReplayBuffer)
 
 
 # ---------------------------------------------------------------- smoke runs
-SMOKE = ["--env-id", "Pendulum-v1", "--total-timesteps", "600", "--learning-starts", "200", "--batch-size", "32",
-         "--buffer-size", "1000", "--hidden-sizes", "32", "32", "--train-frequency", "50", "--gradient-steps", "20",
-         "--loss-window", "10", "--eval-frequency", "300", "--eval-episodes", "1", "--no-cuda"]
 COMMON_KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/qf_loss", "losses/actor_loss",
                "losses/alpha", "losses/alpha_loss", "losses/td_error", "charts/xi_q", "charts/beta",
                "charts/q_estimate", "eval/episodic_return"}
-HEAD_KEYS = {"reward": {"losses/reward_error", "charts/xi_r"}, "transition": {"losses/transition_error", "charts/xi_t"}}
 
 
-def run_script(tmp_path, *flags, check=True):
-    result = subprocess.run([sys.executable, SCRIPT, *flags], cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    if check:
-        assert result.returncode == 0, result.stderr[-3000:]
-    return result
-
-
-def scalars(run_dir):
-    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
-    events.Reload()
-    return {tag: [e.value for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+def run_script(cwd, *flags, check=True):
+    return helpers.run_script("maper_sac.py", cwd, *flags, check=check)
 
 
 @pytest.mark.parametrize("replay,heads", [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("per", "both"),
@@ -170,18 +115,16 @@ def scalars(run_dir):
 def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
     run_script(tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke", "--save-model")
     logged = scalars(tmp_path / "runs" / "smoke")
-    expected = set(COMMON_KEYS)
-    for head, keys in HEAD_KEYS.items():
-        expected |= keys if heads in ("both", head) else set()
-        assert heads in ("both", head) or not keys & set(logged)  # no model error without its head
-    assert expected <= set(logged), expected - set(logged)
-    # 20 gradient steps at steps 250, ..., 600: 160 steps, 16 windows of 10
-    assert len(logged["losses/qf_loss"]) == 16
-    assert len(logged["eval/episodic_return"]) == 2  # at 300 and 600
+    wanted, unwanted = expected_keys(COMMON_KEYS, heads)
+    assert wanted <= set(logged), wanted - set(logged)
+    assert not unwanted & set(logged)  # no model error without its head
+    assert len(logged["losses/qf_loss"]) == helpers.SMOKE_WINDOWS
+    assert len(logged["eval/episodic_return"]) == helpers.SMOKE_EVALS
     for tag, values in logged.items():
         assert np.all(np.isfinite(values)), tag
     saved = torch.load(tmp_path / "runs" / "smoke" / "maper_sac.pt", weights_only=True)
     assert saved["args"]["replay"] == replay and {"actor", "qf1", "qf2", "log_alpha"} <= set(saved)
+    assert saved["q_optimizer"]["state"][0]["step"] == helpers.SMOKE_GRADIENT_STEPS  # gradient steps happened
     actor = maper_sac.Actor(3, gym.spaces.Box(-2, 2, (1,)), (32, 32))
     actor.load_state_dict(saved["actor"])
 
