@@ -73,7 +73,7 @@ class Args:
     alpha: float = 1.0
     """initial (with --autotune) or fixed entropy temperature"""
 
-    # MaCN and MaPER (SPEC.md section 2)
+    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
     """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10))"""
     model_heads: Literal["both", "reward", "transition", "none"] = "both"

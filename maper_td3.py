@@ -77,7 +77,7 @@ class Args:
     noise_clip: float = 0.5
     """the target policy smoothing noise is clipped to [-noise_clip, noise_clip] (same units)"""
 
-    # MaCN and MaPER (SPEC.md section 2)
+    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
     """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10))"""
     model_heads: Literal["both", "reward", "transition", "none"] = "both"

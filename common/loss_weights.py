@@ -1,7 +1,7 @@
 """Dynamic loss weights xi_k for the MaCN loss (Eq. 5) and the MaPER priority (Eq. 10).
 
 The paper adapts xi "by a dynamic method" (Liu et al. 2019, DWA; Liang & Zhang 2020) with temperature
-50. SPEC.md section 2 fixes the details, implemented here:
+50. The details it leaves open are fixed here (and in README.md):
 
 * the components are k = Q (always first), then the model errors (reward, transition) that are on;
 * an update window is a fixed number of gradient steps; L_k(e) is the mean batch loss of component k
