@@ -139,6 +139,9 @@ def check_args(args: Args):
 
 def check_env(env_id: str):
     """Refuse an unknown id or an env TD3 cannot drive, before anything runs."""
+    if env_id.startswith("ALE/") or "NoFrameskip" in env_id:
+        fail(f"{env_id} is an Atari game (image observations, discrete actions); maper_td3.py needs continuous "
+             "actions. Atari games are for maper_rainbow.py")
     try:
         gym.spec(env_id)
     except gym.error.Error as e:
@@ -148,8 +151,8 @@ def check_env(env_id: str):
     obs_space, act_space = env.observation_space, env.action_space
     env.close()
     if not isinstance(act_space, gym.spaces.Box):
-        fail(f"{env_id} has a {act_space} action space; TD3 needs continuous (Box) actions. "
-             "Use maper_rainbow.py for discrete actions, or a continuous env such as Pendulum-v1")
+        fail(f"{env_id} has a {act_space} action space; TD3 needs continuous (Box) actions, "
+             "e.g. Pendulum-v1, HopperBulletEnv-v0 or Hopper-v5")
     if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
         fail(f"{env_id} has observations {obs_space}; maper_td3.py needs a flat vector (Box of rank 1). "
              "Use maper_rainbow.py for Atari images")

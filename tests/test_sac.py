@@ -1,4 +1,5 @@
-"""maper_sac.py: MaCN, the TD target and Eq. (10), episode-boundary handling, smoke runs, bad input."""
+"""maper_sac.py: MaCN, the TD target and Eq. (10) by hand, the detached predicted reward.
+(What every script must do is in test_scripts.py.)"""
 
 from types import SimpleNamespace
 
@@ -7,10 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-import helpers
 import maper_sac
-from common import ReplayBuffer
-from helpers import SMOKE, check_episode_boundaries, expected_keys, scalars
 
 
 # ---------------------------------------------------------------- MaCN
@@ -93,77 +91,3 @@ def test_predicted_reward_is_detached_in_the_td_target():
     qf1(batch.obs, batch.actions)[0].sum().backward()
     for g_td, p in zip(grad_td, qf1.parameters()):
         torch.testing.assert_close(g_td, p.grad)
-
-
-# ---------------------------------------------------------------- episode boundaries
-def test_truncation_bootstraps_from_the_true_final_obs_and_no_transition_spans_two_episodes():
-    check_episode_boundaries(maper_sac.make_envs, maper_sac.real_next_obs, ReplayBuffer)
-
-
-# ---------------------------------------------------------------- smoke runs
-COMMON_KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/qf_loss", "losses/actor_loss",
-               "losses/alpha", "losses/alpha_loss", "losses/td_error", "charts/xi_q", "charts/beta",
-               "charts/q_estimate", "eval/episodic_return"}
-
-
-def run_script(cwd, *flags, check=True):
-    return helpers.run_script("maper_sac.py", cwd, *flags, check=check)
-
-
-@pytest.mark.parametrize("replay,heads", [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("per", "both"),
-                                          ("maper", "both"), ("maper", "reward"), ("maper", "transition")])
-def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
-    run_script(tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke", "--save-model")
-    logged = scalars(tmp_path / "runs" / "smoke")
-    wanted, unwanted = expected_keys(COMMON_KEYS, heads)
-    assert wanted <= set(logged), wanted - set(logged)
-    assert not unwanted & set(logged)  # no model error without its head
-    assert len(logged["losses/qf_loss"]) == helpers.SMOKE_WINDOWS
-    assert len(logged["eval/episodic_return"]) == helpers.SMOKE_EVALS
-    for tag, values in logged.items():
-        assert np.all(np.isfinite(values)), tag
-    saved = torch.load(tmp_path / "runs" / "smoke" / "maper_sac.pt", weights_only=True)
-    assert saved["args"]["replay"] == replay and {"actor", "qf1", "qf2", "log_alpha"} <= set(saved)
-    assert saved["q_optimizer"]["state"][0]["step"] == helpers.SMOKE_GRADIENT_STEPS  # gradient steps happened
-    actor = maper_sac.Actor(3, gym.spaces.Box(-2, 2, (1,)), (32, 32))
-    actor.load_state_dict(saved["actor"])
-
-
-def test_pybullet_humanoid_runs_with_gradient_steps(tmp_path):
-    run_script(tmp_path, "--env-id", "HumanoidBulletEnv-v0", "--total-timesteps", "300", "--learning-starts", "100",
-               "--batch-size", "32", "--buffer-size", "1000", "--hidden-sizes", "32", "32", "--train-frequency", "50",
-               "--gradient-steps", "10", "--loss-window", "10", "--eval-episodes", "0", "--run-name", "hum", "--no-cuda")
-    logged = scalars(tmp_path / "runs" / "hum")
-    assert len(logged["losses/qf_loss"]) == 4 and np.all(np.isfinite(logged["losses/transition_error"]))
-
-
-def test_same_seed_gives_the_same_returns(tmp_path):
-    returns = []
-    for name in ("a", "b"):
-        run_script(tmp_path, *SMOKE, "--seed", "3", "--run-name", name, "--eval-frequency", "0")
-        logged = scalars(tmp_path / "runs" / name)
-        returns.append(logged["charts/episodic_return"] + logged["eval/episodic_return"])
-    assert len(returns[0]) == 4 and returns[0] == returns[1]
-
-
-def test_capture_video_records_the_first_episode_of_every_evaluation(tmp_path):
-    run_script(tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", "400", "--learning-starts", "300",
-               "--batch-size", "32", "--hidden-sizes", "16", "16", "--eval-frequency", "200", "--eval-episodes", "2",
-               "--capture-video", "--run-name", "video", "--no-cuda")
-    videos = sorted(p.name for p in (tmp_path / "videos" / "video").glob("*.mp4"))
-    assert videos == ["rl-video-episode-0.mp4", "rl-video-episode-2.mp4"]  # evaluations at 200 and 400
-
-
-# ---------------------------------------------------------------- bad input
-@pytest.mark.parametrize("flags,message", [
-    (["--env-id", "CartPole-v1"], "continuous (Box) actions"),
-    (["--env-id", "NoSuchEnv-v0"], "unknown env id 'NoSuchEnv-v0'"),
-    (["--env-id", "Pendulum-v1", "--batch-size", "512", "--buffer-size", "100"], "larger than --buffer-size"),
-    (["--env-id", "Pendulum-v1", "--replay", "maper", "--model-heads", "none"], "needs at least one model head"),
-    (["--env-id", "Pendulum-v1", "--per-beta", "1.5"], "--per-beta must lie in [0, 1]"),
-    (["--env-id", "Pendulum-v1", "--per-alpha", "-1"], "--per-alpha must be >= 0"),
-])
-def test_bad_input_is_refused_at_start_up(tmp_path, flags, message):
-    result = run_script(tmp_path, *flags, check=False)
-    assert result.returncode != 0 and message in result.stderr, result.stderr[-2000:]
-    assert not (tmp_path / "runs").exists()  # nothing was started or written

@@ -1,0 +1,107 @@
+"""What every continuous-control script must do the same way: smoke runs in every replay mode with
+gradient steps happening, finite logs, loadable checkpoints, episode boundaries, seeding, video, and
+bad input refused at start-up."""
+
+import importlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from common import ReplayBuffer
+from helpers import (SMOKE, SMOKE_EVALS, SMOKE_GRADIENT_STEPS, SMOKE_WINDOWS, check_episode_boundaries,
+                     expected_keys, run_script, scalars)
+
+KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/qf_loss", "losses/actor_loss",
+        "losses/td_error", "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return"}
+SCRIPTS = {  # script: (its extra log keys, actor updates in a smoke run)
+    "maper_sac.py": ({"losses/alpha", "losses/alpha_loss"}, SMOKE_GRADIENT_STEPS),
+    "maper_td3.py": (set(), SMOKE_GRADIENT_STEPS // 2),  # the delayed policy update: every 2nd critic update
+}
+MODES = [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("per", "both"), ("maper", "both"),
+         ("maper", "reward"), ("maper", "transition")]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("replay,heads", MODES)
+def test_smoke_every_replay_mode_logs_finite_values(tmp_path, script, replay, heads):
+    run_script(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke",
+               "--save-model")
+    logged = scalars(tmp_path / "runs" / "smoke")
+    extra_keys, actor_updates = SCRIPTS[script]
+    wanted, unwanted = expected_keys(KEYS | extra_keys, heads)
+    assert wanted <= set(logged), wanted - set(logged)
+    assert not unwanted & set(logged)  # no model error without its head
+    assert len(logged["losses/qf_loss"]) == SMOKE_WINDOWS
+    assert len(logged["eval/episodic_return"]) == SMOKE_EVALS
+    for tag, values in logged.items():
+        assert np.all(np.isfinite(values)), tag
+    saved = torch.load(tmp_path / "runs" / "smoke" / script.replace(".py", ".pt"), weights_only=True)
+    assert saved["args"]["replay"] == replay and saved["args"]["model_heads"] == heads
+    assert saved["q_optimizer"]["state"][0]["step"] == SMOKE_GRADIENT_STEPS  # gradient steps happened
+    assert saved["actor_optimizer"]["state"][0]["step"] == actor_updates
+    module = importlib.import_module(script[:-3])
+    module.Actor(3, gym.spaces.Box(-2, 2, (1,)), (32, 32)).load_state_dict(saved["actor"])
+    with_reward, with_transition = heads in ("both", "reward"), heads in ("both", "transition")
+    module.MaCN(3, 1, (32, 32), with_reward, with_transition).load_state_dict(saved["qf1"])
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_truncation_bootstraps_from_the_true_final_obs_and_no_transition_spans_two_episodes(script):
+    module = importlib.import_module(script[:-3])
+    check_episode_boundaries(module.make_envs, module.real_next_obs, ReplayBuffer)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_pybullet_humanoid_runs_with_gradient_steps(tmp_path, script):
+    run_script(script, tmp_path, "--env-id", "HumanoidBulletEnv-v0", "--total-timesteps", "300", "--learning-starts",
+               "100", "--batch-size", "32", "--buffer-size", "1000", "--hidden-sizes", "32", "32",
+               "--train-frequency", "50", "--gradient-steps", "10", "--loss-window", "10", "--eval-episodes", "0",
+               "--run-name", "hum", "--no-cuda")
+    logged = scalars(tmp_path / "runs" / "hum")
+    assert len(logged["losses/qf_loss"]) == 4 and np.all(np.isfinite(logged["losses/transition_error"]))
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_same_seed_gives_the_same_returns(tmp_path, script):
+    returns = []
+    for name in ("a", "b"):
+        run_script(script, tmp_path, *SMOKE, "--seed", "3", "--run-name", name, "--eval-frequency", "0")
+        logged = scalars(tmp_path / "runs" / name)
+        returns.append(logged["charts/episodic_return"] + logged["eval/episodic_return"])
+    assert len(returns[0]) == 4 and returns[0] == returns[1]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_capture_video_records_the_first_episode_of_every_evaluation(tmp_path, script):
+    run_script(script, tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", "400", "--learning-starts", "300",
+               "--batch-size", "32", "--hidden-sizes", "16", "16", "--eval-frequency", "200", "--eval-episodes", "2",
+               "--capture-video", "--run-name", "video", "--no-cuda")
+    videos = sorted(p.name for p in (tmp_path / "videos" / "video").glob("*.mp4"))
+    assert videos == ["rl-video-episode-0.mp4", "rl-video-episode-2.mp4"]  # evaluations at 200 and 400
+
+
+BAD_INPUT = [
+    (["--env-id", "CartPole-v1"], "continuous (Box) actions"),
+    (["--env-id", "ALE/Pong-v5"], "is an Atari game"),
+    (["--env-id", "NoSuchEnv-v0"], "unknown env id 'NoSuchEnv-v0'"),
+    (["--env-id", "Pendulum-v1", "--batch-size", "512", "--buffer-size", "100"], "larger than --buffer-size"),
+    (["--env-id", "Pendulum-v1", "--replay", "maper", "--model-heads", "none"], "needs at least one model head"),
+    (["--env-id", "Pendulum-v1", "--per-beta", "1.5"], "--per-beta must lie in [0, 1]"),
+    (["--env-id", "Pendulum-v1", "--per-alpha", "-1"], "--per-alpha must be >= 0"),
+    (["--env-id", "Pendulum-v1", "--train-frequency", "3", "--num-envs", "2"], "multiple of --num-envs"),
+]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("flags,message", BAD_INPUT)
+def test_bad_input_is_refused_at_start_up(tmp_path, script, flags, message):
+    result = run_script(script, tmp_path, *flags, check=False)
+    assert result.returncode != 0 and message in result.stderr, result.stderr[-2000:]
+    assert not (tmp_path / "runs").exists()  # nothing was started or written
+
+
+def test_td3_refuses_a_zero_policy_frequency(tmp_path):
+    result = run_script("maper_td3.py", tmp_path, "--env-id", "Pendulum-v1", "--policy-frequency", "0", check=False)
+    assert result.returncode != 0 and "--policy-frequency must be >= 1" in result.stderr
