@@ -1,6 +1,6 @@
 """How much of a gradient step `common/` costs: the prioritised buffer's sample and priority update
 and the loss-weight bookkeeping, timed alone at the sizes of maper_sac.py on HumanoidBulletEnv-v0
-(1e6 capacity, 44-dim states, 17-dim actions, batch 256), on the CPU.
+(1e6 capacity, 44-dim states, 17-dim actions, batch 256; --batch-size 100 for TD3), on the CPU.
 
 With --results pointing at a speed benchmark's results.csv (benchmarks/run.py, 64 gradient steps per
 64 env steps, so one gradient step per env step), it also reports common/'s share of the time per
@@ -36,6 +36,7 @@ def main():
     parser.add_argument("--results", type=Path, help="results.csv of a speed benchmark with 64/64 steps")
     parser.add_argument("--stored", type=int, default=200_000, help="transitions in the buffer")
     parser.add_argument("--repeats", type=int, default=2000)
+    parser.add_argument("--batch-size", type=int, default=256, help="256 for SAC, 100 for TD3")
     args = parser.parse_args()
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
@@ -50,27 +51,29 @@ def main():
         buffers[prioritized] = rb
     buffers[True].update_priorities(np.arange(args.stored), rng.exponential(size=args.stored))  # a spread
     weights = DynamicLossWeights(3)
-    sigma = torch.rand(256).exp()
+    batch_size = args.batch_size
+    sigma = torch.rand(batch_size).exp()
     losses = torch.rand(3)
 
     def prioritized_step():
-        batch = buffers[True].sample(256, 0.5)
+        batch = buffers[True].sample(batch_size, 0.5)
         buffers[True].update_priorities(batch.indices, sigma)
         weights.add(losses)
 
     def uniform_step():
-        buffers[False].sample(256, 0.5)
+        buffers[False].sample(batch_size, 0.5)
         weights.add(losses)
 
     timings = {
         "uniform: sample + loss weights": time_per_call(uniform_step, args.repeats),
         "prioritised: sample + update_priorities + loss weights": time_per_call(prioritized_step, args.repeats),
-        "prioritised: sample alone": time_per_call(lambda: buffers[True].sample(256, 0.5), args.repeats),
+        "prioritised: sample alone": time_per_call(lambda: buffers[True].sample(batch_size, 0.5), args.repeats),
         "add one transition (prioritised)": time_per_call(
             lambda: buffers[True].add(np.zeros((1, 44)), np.zeros((1, 44)), np.zeros((1, 17)), np.zeros(1),
                                       np.zeros(1)), args.repeats),
     }
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {len(buffers[True])} stored of 1e6\n")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {len(buffers[True])} stored of 1e6, "
+          f"batch {batch_size}\n")
     print("| common/ per gradient step | µs |\n|---|---|")
     for name, seconds in timings.items():
         print(f"| {name} | {seconds * 1e6:.0f} |")
