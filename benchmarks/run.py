@@ -2,7 +2,8 @@
 
 Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
 each run's TensorBoard scalars, and writes to --out:
-  results.csv   one row per run: final evaluation return, steps per second, wall-clock seconds
+  results.csv   one row per run: final evaluation return, steps per second, wall-clock seconds (and
+                the first step at which the evaluation return reached --threshold)
   results.md    mean ± std over seeds per env and mode (and time per step relative to --ratio-to)
   curves.png    eval/episodic_return against env steps, mean with the seed spread shaded
 
@@ -75,6 +76,9 @@ def main():
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="runs at once (1 for timings)")
     parser.add_argument("--ratio-to", default=None, help="report time per step relative to this mode")
     parser.add_argument("--out", type=Path, required=True, help="folder for runs/, logs/ and the results")
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="also report the first env step at which eval/episodic_return reached this")
+    parser.add_argument("--report-only", action="store_true", help="read the runs already in --out, run nothing")
     args = parser.parse_args()
     unknown = [m for m in args.modes if m not in MODES]
     if unknown:
@@ -105,33 +109,45 @@ def main():
         print(f"{run['name']}: exit {code} after {run['wall_s']:.0f} s", flush=True)
         return run
 
-    print(f"{len(runs)} runs, {args.workers} at a time, into {out}", flush=True)
-    with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        runs = list(pool.map(run_one, runs))
+    if args.report_only:
+        for run in runs:
+            run["wall_s"], run["returncode"] = None, 0 if (out / "runs" / run["name"]).exists() else None
+    else:
+        print(f"{len(runs)} runs, {args.workers} at a time, into {out}", flush=True)
+        with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
+            runs = list(pool.map(run_one, runs))
 
     for run in runs:
         scalars = read_scalars(out / "runs" / run["name"]) if (out / "runs" / run["name"]).exists() else {}
         run["curve"] = scalars.get("eval/episodic_return", [])
         run["final_eval"] = run["curve"][-1][1] if run["curve"] else None
         run["sps"] = scalars["charts/SPS"][-1][1] if "charts/SPS" in scalars else None
+        reached = [step for step, value in run["curve"] if args.threshold is not None and value >= args.threshold]
+        run["steps_to_threshold"] = reached[0] if reached else None
 
-    columns = ["env_id", "mode", "seed", "final_eval", "sps", "wall_s", "returncode"]
+    columns = ["env_id", "mode", "seed", "final_eval", "steps_to_threshold", "sps", "wall_s", "returncode"]
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(runs)
 
     command = "python benchmarks/run.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    lines = [f"`{command}`", "", "| env | mode | seeds | final eval return | steps/s after learning starts |"
+    threshold = args.threshold is not None
+    lines = [f"`{command}`", "", "| env | mode | seeds | final eval return |"
+             + (f" steps to {args.threshold:g} |" if threshold else "") + " steps/s after learning starts |"
              + (f" time per step / {args.ratio_to} |" if args.ratio_to else ""),
-             "|---|---|---|---|---|" + ("---|" if args.ratio_to else "")]
+             "|---|---|---|---|---|" + "---|" * (threshold + bool(args.ratio_to))]
     for env_id in args.env_ids:
         base = [r["sps"] for r in runs if r["env_id"] == env_id and r["mode"] == args.ratio_to and r["sps"]]
         for mode in args.modes:
             group = [r for r in runs if r["env_id"] == env_id and r["mode"] == mode]
             sps = [r["sps"] for r in group if r["sps"]]
-            row = (f"| {env_id} | {mode} | {sum(r['returncode'] == 0 for r in group)}/{len(group)} | "
-                   f"{mean_std([r['final_eval'] for r in group])} | {mean_std(sps)} |")
+            row = f"| {env_id} | {mode} | {sum(r['returncode'] == 0 for r in group)}/{len(group)} | "
+            row += f"{mean_std([r['final_eval'] for r in group])} |"
+            if threshold:  # runs that never reached it are left out of the mean and counted
+                reached = [r["steps_to_threshold"] for r in group if r["steps_to_threshold"] is not None]
+                row += f" {mean_std(reached)} ({len(reached)}/{len(group)} reached) |"
+            row += f" {mean_std(sps)} |"
             if args.ratio_to:
                 row += f" {np.mean(base) / np.mean(sps):.3f} |" if base and sps else " n/a |"
             lines.append(row)
