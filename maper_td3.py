@@ -350,7 +350,7 @@ if __name__ == "__main__":
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
     last_eval_step = None
     progress = tqdm(total=iterations * args.num_envs, unit="step", mininterval=2.0, disable=None)
-    global_step, critic_updates = 0, 0
+    global_step, critic_updates, train_seconds = 0, 0, 0.0
     actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
     for iteration in range(1, iterations + 1):
         global_step += args.num_envs
@@ -376,6 +376,7 @@ if __name__ == "__main__":
         if global_step > args.learning_starts and iteration % train_every == 0:
             if learning_start_time is None:
                 learning_start_time, learning_start_step = time.time(), global_step
+            burst_start = time.time()
             for _ in range(args.gradient_steps):
                 beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
                 batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
@@ -422,7 +423,12 @@ if __name__ == "__main__":
                     writer.add_scalar("charts/beta", beta, global_step)
                     sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
                     writer.add_scalar("charts/SPS", sps, global_step)
+                    # the same for gradient steps alone (sampling and priority updates included); the
+                    # read-back of the window's losses above has waited for the device
+                    gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
+                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
                     window_stats.zero_()
+            train_seconds += time.time() - burst_start
 
         if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
             returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)

@@ -2,7 +2,8 @@
 
 Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
 each run's TensorBoard scalars, and writes to --out:
-  results.csv   one row per run: final evaluation return, steps per second, wall-clock seconds (and
+  results.csv   one row per run: final evaluation return, env steps and gradient steps per second
+                after learning starts, wall-clock seconds (and
                 the first step at which the evaluation return reached --threshold)
   results.md    mean ± std over seeds per env and mode (and time per step relative to --ratio-to)
   curves.png    eval/episodic_return against env steps, mean with the seed spread shaded
@@ -122,10 +123,12 @@ def main():
         run["curve"] = scalars.get("eval/episodic_return", [])
         run["final_eval"] = run["curve"][-1][1] if run["curve"] else None
         run["sps"] = scalars["charts/SPS"][-1][1] if "charts/SPS" in scalars else None
+        gps = scalars.get("charts/gradient_steps_per_second")
+        run["gps"] = gps[-1][1] if gps else None
         reached = [step for step, value in run["curve"] if args.threshold is not None and value >= args.threshold]
         run["steps_to_threshold"] = reached[0] if reached else None
 
-    columns = ["env_id", "mode", "seed", "final_eval", "steps_to_threshold", "sps", "wall_s", "returncode"]
+    columns = ["env_id", "mode", "seed", "final_eval", "steps_to_threshold", "sps", "gps", "wall_s", "returncode"]
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
@@ -134,22 +137,26 @@ def main():
     command = "python benchmarks/run.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     threshold = args.threshold is not None
     lines = [f"`{command}`", "", "| env | mode | seeds | final eval return |"
-             + (f" steps to {args.threshold:g} |" if threshold else "") + " steps/s after learning starts |"
-             + (f" time per step / {args.ratio_to} |" if args.ratio_to else ""),
-             "|---|---|---|---|---|" + "---|" * (threshold + bool(args.ratio_to))]
+             + (f" steps to {args.threshold:g} |" if threshold else "")
+             + " env steps/s after learning starts | gradient steps/s |"
+             + (f" time per env step / {args.ratio_to} | time per gradient step / {args.ratio_to} |"
+                if args.ratio_to else ""),
+             "|---|---|---|---|---|---|" + "---|" * (threshold + 2 * bool(args.ratio_to))]
+    def speeds(env_id, mode, key):
+        return [r[key] for r in runs if r["env_id"] == env_id and r["mode"] == mode and r[key]]
+
     for env_id in args.env_ids:
-        base = [r["sps"] for r in runs if r["env_id"] == env_id and r["mode"] == args.ratio_to and r["sps"]]
         for mode in args.modes:
             group = [r for r in runs if r["env_id"] == env_id and r["mode"] == mode]
-            sps = [r["sps"] for r in group if r["sps"]]
             row = f"| {env_id} | {mode} | {sum(r['returncode'] == 0 for r in group)}/{len(group)} | "
             row += f"{mean_std([r['final_eval'] for r in group])} |"
             if threshold:  # runs that never reached it are left out of the mean and counted
                 reached = [r["steps_to_threshold"] for r in group if r["steps_to_threshold"] is not None]
                 row += f" {mean_std(reached)} ({len(reached)}/{len(group)} reached) |"
-            row += f" {mean_std(sps)} |"
-            if args.ratio_to:
-                row += f" {np.mean(base) / np.mean(sps):.3f} |" if base and sps else " n/a |"
+            row += f" {mean_std(speeds(env_id, mode, 'sps'))} | {mean_std(speeds(env_id, mode, 'gps'))} |"
+            for key in ("sps", "gps") if args.ratio_to else ():  # time ratio = inverse speed ratio
+                base, mine = speeds(env_id, args.ratio_to, key), speeds(env_id, mode, key)
+                row += f" {np.mean(base) / np.mean(mine):.3f} |" if base and mine else " n/a |"
             lines.append(row)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -160,6 +167,8 @@ def main():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
+        return
+    if not any(r["curve"] for r in runs):
         return
     fig, axes = plt.subplots(1, len(args.env_ids), figsize=(5 * len(args.env_ids), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], args.env_ids):

@@ -13,7 +13,8 @@ from common import ReplayBuffer
 from helpers import (SMOKE, SMOKE_EVALS, SMOKE_GRADIENT_STEPS, SMOKE_WINDOWS, check_episode_boundaries,
                      expected_keys, run_script, scalars)
 
-KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "losses/qf_loss", "losses/actor_loss",
+KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "charts/gradient_steps_per_second",
+        "losses/qf_loss", "losses/actor_loss",
         "losses/td_error", "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return"}
 SCRIPTS = {  # script: (its extra log keys, actor updates in a smoke run)
     "maper_sac.py": ({"losses/alpha", "losses/alpha_loss"}, SMOKE_GRADIENT_STEPS),
@@ -45,6 +46,16 @@ def test_smoke_every_replay_mode_logs_finite_values(tmp_path, script, replay, he
     module.Actor(3, gym.spaces.Box(-2, 2, (1,)), (32, 32)).load_state_dict(saved["actor"])
     with_reward, with_transition = heads in ("both", "reward"), heads in ("both", "transition")
     module.MaCN(3, 1, (32, 32), with_reward, with_transition).load_state_dict(saved["qf1"])
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_vector_envs_train_at_the_same_rate(tmp_path, script):
+    # 2 envs: 25 iterations of 2 steps between bursts, so the same 160 gradient steps as with 1 env
+    run_script(script, tmp_path, *SMOKE, "--num-envs", "2", "--eval-episodes", "0", "--run-name", "vec", "--save-model")
+    logged = scalars(tmp_path / "runs" / "vec")
+    assert len(logged["charts/episodic_return"]) == 2  # 300 steps in each env: one 200-step episode each
+    saved = torch.load(tmp_path / "runs" / "vec" / script.replace(".py", ".pt"), weights_only=True)
+    assert saved["q_optimizer"]["state"][0]["step"] == SMOKE_GRADIENT_STEPS
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
