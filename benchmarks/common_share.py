@@ -2,9 +2,9 @@
 and the loss-weight bookkeeping, timed alone at the sizes of maper_sac.py on HumanoidBulletEnv-v0
 (1e6 capacity, 44-dim states, 17-dim actions, batch 256; --batch-size 100 for TD3), on the CPU.
 
-With --results pointing at a speed benchmark's results.csv (benchmarks/run.py, 64 gradient steps per
-64 env steps, so one gradient step per env step), it also reports common/'s share of the time per
-step, 1 / (steps per second), for each mode there.
+With --results pointing at a speed benchmark's results.csv (benchmarks/run.py), it also reports
+common/'s share of the time per gradient step measured there (1 / charts/gradient_steps_per_second,
+which includes sampling and priority updates), for each mode.
 
   python benchmarks/common_share.py --results benchmarks/results/sac_humanoid_speed/results.csv
 """
@@ -79,19 +79,19 @@ def main():
         print(f"| {name} | {seconds * 1e6:.0f} |")
 
     if args.results:
-        sps = defaultdict(list)
+        gps = defaultdict(list)  # gradient steps per second after learning starts, per mode
         with open(args.results) as f:
             for row in csv.DictReader(f):
-                if row["sps"]:
-                    sps[row["mode"]].append(float(row["sps"]))
-        per_step = timings["prioritised: sample + update_priorities + loss weights"] + timings["add one transition (prioritised)"]
+                if row.get("gps"):
+                    gps[row["mode"]].append(float(row["gps"]))
+        prioritized = timings["prioritised: sample + update_priorities + loss weights"]
         uniform = timings["uniform: sample + loss weights"]
-        print("\n| mode | time per step (1/SPS), ms | common/ per step, ms | share |\n|---|---|---|---|")
-        for mode, values in sps.items():
+        print("\n| mode | time per gradient step (1/gradient steps per s), ms | common/ per gradient step, ms | share |")
+        print("|---|---|---|---|")
+        for mode, values in gps.items():
             step = 1.0 / np.mean(values)
-            mine = uniform if mode in ("uniform", "macn") else per_step
+            mine = uniform if mode in ("uniform", "macn") else prioritized
             print(f"| {mode} | {step * 1e3:.2f} | {mine * 1e3:.3f} | {mine / step:.1%} |")
-
 
 if __name__ == "__main__":
     main()
