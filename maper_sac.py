@@ -386,8 +386,8 @@ if __name__ == "__main__":
             if learning_start_time is None:
                 learning_start_time, learning_start_step = time.time(), global_step
             burst_start = time.time()
+            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
             for _ in range(args.gradient_steps):
-                beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
                 batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                 w = batch.weights
                 delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,

@@ -5,6 +5,7 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from conftest import ROOT
@@ -66,8 +67,6 @@ def check_episode_boundaries(make_envs, real_next_obs, buffer_cls):
     transition stays inside one episode, truncated steps keep their true final obs and are not terminal."""
     if "tests/Counting-v0" not in gym.registry:
         gym.register("tests/Counting-v0", entry_point=CountingEnv, max_episode_steps=5)
-    import torch
-
     envs = make_envs("tests/Counting-v0", 3)
     rb = buffer_cls(200, (2,), (1,), torch.device("cpu"))
     obs, _ = envs.reset(seed=0)
