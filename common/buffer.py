@@ -59,8 +59,11 @@ class ReplayBuffer:
         return self.size
 
     def add(self, obs, next_obs, actions, rewards, terminations) -> None:
-        """Store one vector-env step: every argument has a leading dimension of num_envs."""
+        """Store n transitions at once (a vector-env step, or a batch of model rollouts): every argument
+        has a leading dimension n <= capacity, as numpy arrays or as tensors (kept on the device)."""
         n = len(rewards)
+        if n > self.capacity:
+            raise ValueError(f"cannot add {n} transitions at once to a buffer of capacity {self.capacity}")
         slots = (self.pos + np.arange(n)) % self.capacity
         index = torch.from_numpy(slots).to(self.device)
         for store, value in (
@@ -70,7 +73,9 @@ class ReplayBuffer:
             (self.rewards, rewards),
             (self.terminations, terminations),
         ):
-            store[index] = torch.as_tensor(np.asarray(value), dtype=torch.float32, device=self.device)
+            if not isinstance(value, torch.Tensor):
+                value = np.asarray(value)
+            store[index] = torch.as_tensor(value, dtype=torch.float32, device=self.device)
         if self.prioritized:  # Algorithm 1, line 4: a new transition gets the max priority so far
             self.tree.update(slots, np.full(n, self.max_sigma**self.alpha))
         self.pos = (self.pos + n) % self.capacity

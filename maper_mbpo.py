@@ -1,0 +1,777 @@
+# MBPO (Janner et al. 2019) whose SAC has a Model-augmented Critic Network (MaCN) and samples both of
+# its replay pools with Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022.
+# Equation numbers refer to the MaPER paper; Table B.2 gives the defaults; the decisions it leaves
+# open are in README.md. Run: python maper_mbpo.py --env-id Hopper-v5
+import copy
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from common import Batch, DynamicLossWeights, ReplayBuffer
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    run_name: Optional[str] = None
+    """folder under runs/ for TensorBoard and the saved model (default: {env}__{exp_name}__{seed}__{time})"""
+    seed: int = 1
+    """seed of the experiment: the same seed gives the same run on CPU"""
+    torch_deterministic: bool = True
+    """sets `torch.backends.cudnn.deterministic`"""
+    cuda: bool = True
+    """use a GPU when there is one (everything runs on CPU without one)"""
+    track: bool = False
+    """log to Weights & Biases as well as TensorBoard"""
+    wandb_project_name: str = "maper"
+    """the Weights & Biases project"""
+    wandb_entity: Optional[str] = None
+    """the Weights & Biases entity (team)"""
+    capture_video: bool = False
+    """record the first episode of every evaluation to videos/{run_name}"""
+    save_model: bool = False
+    """write the networks (SAC and dynamics model) and the arguments to runs/{run_name}/{exp_name}.pt at the end"""
+
+    # Algorithm: MBPO with the paper's Table B.2 settings (Janner et al.'s, less the PER exponents)
+    env_id: str = "Hopper-v5"
+    """an env with a termination function here: Hopper, Walker2d, HalfCheetah, Humanoid, Ant, InvertedPendulum (MuJoCo -v4/-v5), Pendulum-v1"""
+    epochs: Optional[int] = None
+    """epochs of --steps-per-epoch env steps, the first ones of random actions included (default per env: Hopper 125, Walker2d 300, Humanoid 300, HalfCheetah 400, ...)"""
+    total_timesteps: Optional[int] = None
+    """total environment steps; overrides --epochs"""
+    steps_per_epoch: int = 1000
+    """environment steps per epoch (the unit of the rollout schedule)"""
+    buffer_size: int = 1_000_000
+    """capacity of the real-environment pool"""
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.005
+    """target network soft-update coefficient, applied after every SAC update"""
+    batch_size: int = 256
+    """transitions per SAC update, real and model ones together"""
+    real_ratio: float = 0.05
+    """share of each SAC batch drawn from the real pool; the rest comes from the model pool"""
+    learning_starts: int = 5_000
+    """environment steps of uniformly random actions before the model, the rollouts and SAC start"""
+    updates_per_step: Optional[int] = None
+    """SAC updates per environment step (default 20; HalfCheetah 40)"""
+    learning_rate: float = 3e-4
+    """Adam learning rate of actor, critics and entropy temperature"""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of actor and critics"""
+    autotune: bool = True
+    """learn the entropy temperature alpha towards --target-entropy"""
+    alpha: float = 0.2
+    """initial (with --autotune) or fixed entropy temperature"""
+    target_entropy: Optional[float] = None
+    """entropy target of the temperature (default MBPO's per env: Hopper -1, Walker2d -3, HalfCheetah -3, Ant -4, Humanoid -2; else -dim(A))"""
+
+    # The dynamics model: a probabilistic ensemble trained on all real data
+    ensemble_size: int = 7
+    """networks in the ensemble"""
+    num_elites: int = 5
+    """members with the lowest held-out error, the only ones used in rollouts"""
+    model_hidden_sizes: Optional[tuple[int, ...]] = None
+    """hidden layers of each member (default 4 x 200; 4 x 400 for Humanoid)"""
+    model_learning_rate: float = 1e-3
+    """Adam learning rate of the ensemble"""
+    model_batch_size: int = 256
+    """transitions per ensemble update (per member)"""
+    model_holdout_ratio: float = 0.2
+    """share of the real data held out for early stopping and elite selection (at most --model-max-holdout)"""
+    model_max_holdout: int = 5_000
+    """largest held-out set"""
+    model_patience: int = 5
+    """stop training after this many epochs in which no member's held-out error improved by 1%"""
+    model_max_epochs: Optional[int] = None
+    """cap on training epochs per model update (default: until early stopping)"""
+    model_train_frequency: int = 250
+    """environment steps between model updates; each is followed by a batch of rollouts"""
+    rollouts_per_step: int = 400
+    """model rollouts per environment step: each batch starts --rollouts-per-step x --model-train-frequency of them"""
+    rollout_schedule: Optional[tuple[int, int, int, int]] = None
+    """epoch_a epoch_b h_a h_b: the horizon goes from h_a to h_b over epochs a..b (default: Hopper 20 100 1 15, Humanoid 20 300 1 25, else 1)"""
+    model_retain_epochs: int = 1
+    """epochs of rollouts the model pool holds"""
+
+    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
+    replay: Literal["uniform", "per", "maper"] = "maper"
+    """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10)), on both pools"""
+    model_heads: Literal["both", "reward", "transition", "none"] = "both"
+    """MaCN's model heads; `none` is SAC's original critic"""
+    loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
+    """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
+    td_reward: Literal["model", "real"] = "model"
+    """reward in the TD target, Eq. (4): MaCN's predicted reward (detached) or the stored one"""
+    per_alpha: Optional[float] = None
+    """priority exponent alpha, Eq. (8) (default 0.5; Humanoid 1.0)"""
+    per_beta: Optional[float] = None
+    """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 (default 1.0; Humanoid 0.4)"""
+    per_eps: float = 1e-6
+    """added to every raw priority: p = (sigma + eps)^alpha"""
+    dwa_temperature: float = 50.0
+    """temperature T of the dynamic weight averaging"""
+    loss_window: int = 64
+    """SAC updates per update window of the dynamic loss weights"""
+
+    # Evaluation
+    eval_frequency: int = 1_000
+    """environment steps between evaluations of the deterministic policy (0: only at the end)"""
+    eval_episodes: int = 10
+    """episodes per evaluation (0: no evaluation)"""
+
+
+# Termination functions of the supported envs, on s_{t+1} (B, |S|): the rules of gymnasium's own envs,
+# on their default observations (for the MuJoCo walkers obs[0] is the torso height z, obs[1] its angle).
+# Hopper's "healthy state" check reads qvel unclipped, the observation clips it to +-10: a velocity
+# beyond 100 ends a real episode but not a rolled-out one.
+def _never(next_obs):
+    return torch.zeros(len(next_obs), dtype=torch.bool, device=next_obs.device)
+
+
+def _hopper(s):
+    healthy = (s[:, 1:].abs() < 100).all(1) & (s[:, 0] > 0.7) & (s[:, 1].abs() < 0.2)
+    return ~healthy  # a NaN fails every comparison: unhealthy, so terminal
+
+
+def _walker2d(s):
+    return ~((s[:, 0] > 0.8) & (s[:, 0] < 2.0) & (s[:, 1] > -1.0) & (s[:, 1] < 1.0))
+
+
+def _humanoid(s):
+    return ~((s[:, 0] > 1.0) & (s[:, 0] < 2.0))
+
+
+def _ant(s):
+    return ~(torch.isfinite(s).all(1) & (s[:, 0] >= 0.2) & (s[:, 0] <= 1.0))
+
+
+def _inverted_pendulum(s):
+    return ~torch.isfinite(s).all(1) | (s[:, 1].abs() > 0.2)
+
+
+TERMINATION = {"Hopper": _hopper, "Walker2d": _walker2d, "HalfCheetah": _never, "Humanoid": _humanoid,
+               "Ant": _ant, "InvertedPendulum": _inverted_pendulum, "Pendulum": _never}
+SUPPORTED = {f"{name}-v{v}": name for name in TERMINATION if name != "Pendulum" for v in (4, 5)} | {"Pendulum-v1": "Pendulum"}
+# per env: epochs, SAC updates per step, rollout schedule, target entropy, model width, PER (alpha, beta0).
+# Table B.2 where it says; MBPO's configs for the target entropies; ours for the envs the paper omits.
+ENV_DEFAULTS = {
+    "Hopper": dict(epochs=125, schedule=(20, 100, 1, 15), target_entropy=-1.0),
+    "Walker2d": dict(epochs=300, target_entropy=-3.0),
+    "HalfCheetah": dict(epochs=400, updates=40, target_entropy=-3.0),
+    "Humanoid": dict(epochs=300, schedule=(20, 300, 1, 25), target_entropy=-2.0, width=400, per=(1.0, 0.4)),
+    "Ant": dict(epochs=300, target_entropy=-4.0),
+    "InvertedPendulum": dict(epochs=15, target_entropy=-0.05),
+    "Pendulum": dict(epochs=15),
+}
+
+
+def fail(message: str):
+    """Stop at start-up with a clear message and exit code 1: nothing has been run or written."""
+    raise SystemExit(f"maper_mbpo.py: error: {message}")
+
+
+def resolve_defaults(args: Args) -> Args:
+    """Fill the per-env defaults (Table B.2) into the arguments left unset."""
+    if args.env_id not in SUPPORTED:
+        if args.env_id.startswith("ALE/") or "NoFrameskip" in args.env_id:
+            fail(f"{args.env_id} is an Atari game; MBPO needs a continuous-control env. Atari games are for maper_rainbow.py")
+        fail(f"maper_mbpo.py has no termination function for {args.env_id!r}, so its model rollouts could not "
+             f"stop where the env does. Supported: {', '.join(sorted(SUPPORTED))}. "
+             "For other continuous-control envs use maper_sac.py")
+    d = ENV_DEFAULTS[SUPPORTED[args.env_id]]
+    args = copy.copy(args)
+    if args.epochs is None:
+        args.epochs = d["epochs"]
+    if args.total_timesteps is None:
+        args.total_timesteps = args.epochs * args.steps_per_epoch
+    if args.updates_per_step is None:
+        args.updates_per_step = d.get("updates", 20)
+    if args.rollout_schedule is None:
+        args.rollout_schedule = d.get("schedule", (1, 1, 1, 1))
+    if args.model_hidden_sizes is None:
+        args.model_hidden_sizes = (d.get("width", 200),) * 4
+    alpha, beta = d.get("per", (0.5, 1.0))
+    args.per_alpha = alpha if args.per_alpha is None else args.per_alpha
+    args.per_beta = beta if args.per_beta is None else args.per_beta
+    if args.target_entropy is None:
+        args.target_entropy = d.get("target_entropy")  # None: -dim(A), filled in once the env is made
+    return args
+
+
+def check_args(args: Args):
+    positive = dict(total_timesteps=args.total_timesteps, steps_per_epoch=args.steps_per_epoch, buffer_size=args.buffer_size,
+                    batch_size=args.batch_size, updates_per_step=args.updates_per_step, ensemble_size=args.ensemble_size,
+                    num_elites=args.num_elites, model_batch_size=args.model_batch_size, model_patience=args.model_patience,
+                    model_train_frequency=args.model_train_frequency, rollouts_per_step=args.rollouts_per_step,
+                    model_retain_epochs=args.model_retain_epochs, loss_window=args.loss_window)
+    bad = [f"--{k.replace('_', '-')}" for k, v in positive.items() if v < 1]
+    if bad:
+        fail(f"{', '.join(bad)} must be positive")
+    if args.num_elites > args.ensemble_size:
+        fail(f"--num-elites {args.num_elites} is larger than --ensemble-size {args.ensemble_size}")
+    if args.learning_starts < 2:
+        fail("--learning-starts must be >= 2: the model needs real data to train and to hold out")
+    if args.learning_starts >= args.total_timesteps:
+        fail(f"--learning-starts {args.learning_starts} leaves no training steps in --total-timesteps {args.total_timesteps}")
+    if not 0 <= args.real_ratio <= 1:
+        fail(f"--real-ratio must lie in [0, 1], got {args.real_ratio}")
+    a, b, h_a, h_b = args.rollout_schedule
+    if b < a or min(h_a, h_b) < 1:
+        fail(f"--rollout-schedule {a} {b} {h_a} {h_b}: needs epoch_b >= epoch_a and horizons >= 1")
+    if not 0 < args.model_holdout_ratio < 1 or args.model_max_holdout < 1:
+        fail("need 0 < --model-holdout-ratio < 1 and --model-max-holdout >= 1")
+    if args.model_max_epochs is not None and args.model_max_epochs < 1:
+        fail("--model-max-epochs must be >= 1")
+    if not args.hidden_sizes or min(args.hidden_sizes) < 1 or not args.model_hidden_sizes or min(args.model_hidden_sizes) < 1:
+        fail("--hidden-sizes and --model-hidden-sizes need at least one positive layer width")
+    if not (0 <= args.gamma <= 1 and 0 < args.tau <= 1 and args.learning_rate > 0 and args.model_learning_rate > 0):
+        fail("need 0 <= --gamma <= 1, 0 < --tau <= 1 and positive learning rates")
+    if args.per_alpha < 0:
+        fail(f"--per-alpha must be >= 0 (0 is uniform sampling), got {args.per_alpha}")
+    if not 0 <= args.per_beta <= 1:
+        fail(f"--per-beta must lie in [0, 1], got {args.per_beta}")
+    if args.per_eps <= 0 or args.dwa_temperature <= 0:
+        fail("--per-eps and --dwa-temperature must be positive")
+    if args.replay == "maper" and args.model_heads == "none":
+        fail("--replay maper needs at least one model head: use --model-heads both|reward|transition, "
+             "or --replay uniform|per for SAC's original critic")
+    if args.eval_frequency < 0 or args.eval_episodes < 0 or args.alpha <= 0:
+        fail("--eval-frequency and --eval-episodes must be >= 0, --alpha > 0")
+
+
+def check_env(env_id: str):
+    """The supported ids are known; what can still fail is the simulator (MuJoCo) itself."""
+    try:
+        gym.make(env_id).close()
+    except Exception as e:
+        fail(f"cannot make {env_id} here ({type(e).__name__}: {e}); MuJoCo envs need `pip install mujoco`")
+
+
+def horizon(schedule, epoch: int) -> int:
+    """Rollout length at an epoch: h_a up to epoch_a, then linear to h_b at epoch_b (MBPO's schedule)."""
+    a, b, h_a, h_b = schedule
+    if epoch <= a or b == a:
+        return h_a if epoch <= a else h_b
+    return int(h_a + min(1.0, (epoch - a) / (b - a)) * (h_b - h_a))
+
+
+def model_pool_capacity(args: Args, h: int) -> int:
+    """Room for the rollouts of --model-retain-epochs epochs at horizon h."""
+    return args.model_retain_epochs * args.rollouts_per_step * args.steps_per_epoch * h
+
+
+def make_env(env_id: str, render_mode: Optional[str] = None):
+    def thunk():
+        return gym.wrappers.RecordEpisodeStatistics(gym.make(env_id, render_mode=render_mode))
+
+    return thunk
+
+
+def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
+    layers, width = [], in_dim
+    for h in hidden_sizes:
+        layers += [nn.Linear(width, h), nn.ReLU()]
+        width = h
+    return nn.Sequential(*layers, nn.Linear(width, out_dim))
+
+
+class MaCN(nn.Module):
+    """Model-augmented critic C(s, a) = (Q, R, T), Sec. 2.2: one trunk, and the last linear layer
+    outputs [Q, R_hat, s'_hat] (only the heads that are on). With both heads the extra weights are
+    exactly N(1 + |S|) for N units in the last hidden layer (plus 1 + |S| biases)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes, reward_head: bool, transition_head: bool):
+        super().__init__()
+        self.reward_head, self.transition_head = reward_head, transition_head
+        self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + int(reward_head) + obs_dim * int(transition_head))
+
+    def forward(self, obs, actions):
+        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None."""
+        out = self.net(torch.cat([obs, actions], 1))
+        q = out[:, 0]
+        r_hat = out[:, 1] if self.reward_head else None
+        s_hat = out[:, 1 + int(self.reward_head):] if self.transition_head else None
+        return q, r_hat, s_hat
+
+
+LOG_STD_MIN, LOG_STD_MAX = -5, 2
+
+
+class Actor(nn.Module):
+    """Squashed Gaussian policy: a = tanh(u) rescaled to the action bounds, u ~ N(mu(s), sigma(s))."""
+
+    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, hidden_sizes):
+        super().__init__()
+        action_dim = int(np.prod(action_space.shape))
+        self.net = mlp(obs_dim, hidden_sizes, 2 * action_dim)
+        high, low = np.asarray(action_space.high, np.float32), np.asarray(action_space.low, np.float32)
+        self.register_buffer("action_scale", torch.tensor((high - low) / 2.0))
+        self.register_buffer("action_bias", torch.tensor((high + low) / 2.0))
+
+    def forward(self, obs):
+        mean, log_std = self.net(obs).chunk(2, dim=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        return mean, log_std
+
+    def get_action(self, obs):
+        """A sampled action, its log-probability (B,), and the deterministic action for evaluation."""
+        mean, log_std = self(obs)
+        std = log_std.exp()
+        u = mean + std * torch.randn_like(mean)  # reparameterised sample
+        y = torch.tanh(u)
+        action = y * self.action_scale + self.action_bias
+        # log N(u; mean, std) minus the log-Jacobian of the squashing and the rescaling
+        log_prob = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(1)
+        log_prob = log_prob - torch.log(self.action_scale * (1 - y.pow(2)) + 1e-6).sum(1)
+        return action, log_prob, torch.tanh(mean) * self.action_scale + self.action_bias
+
+
+class Ensemble(nn.Module):
+    """The probabilistic dynamics model: `size` networks, each a Gaussian over y = (r, s' - s) given
+    (s, a), with learned bounds on the log-variance. All members run in one batched matmul per layer
+    (weights of shape (size, in, out)); inputs are normalised with the training data's mean and std."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes, size: int):
+        super().__init__()
+        dims = [obs_dim + action_dim, *hidden_sizes, 2 * (1 + obs_dim)]
+        # nn.Linear's default initialisation, per member
+        self.weights = nn.ParameterList(
+            nn.Parameter(torch.empty(size, i, o).uniform_(-i**-0.5, i**-0.5)) for i, o in zip(dims[:-1], dims[1:]))
+        self.biases = nn.ParameterList(
+            nn.Parameter(torch.empty(size, 1, o).uniform_(-i**-0.5, i**-0.5)) for i, o in zip(dims[:-1], dims[1:]))
+        self.max_logvar = nn.Parameter(torch.full((1, 1, 1 + obs_dim), 0.5))
+        self.min_logvar = nn.Parameter(torch.full((1, 1, 1 + obs_dim), -10.0))
+        self.register_buffer("input_mean", torch.zeros(dims[0]))
+        self.register_buffer("input_std", torch.ones(dims[0]))
+
+    def forward(self, x, members=None):
+        """x (M, B, |S|+|A|) -> mean and log-variance (M, B, 1+|S|), for all members (M = size) or
+        for the listed ones (M = len(members))."""
+        x = (x - self.input_mean) / self.input_std
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if members is not None:
+                w, b = w[members], b[members]
+            x = torch.baddbmm(b, x, w)
+            if i < len(self.weights) - 1:
+                x = F.silu(x)  # swish, as in MBPO
+        mean, logvar = x.chunk(2, dim=-1)
+        logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)  # soft bounds (Chua et al. 2018)
+        logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        return mean, logvar
+
+
+# MBPO's weight decay of the five layers (4 hidden + output), spread over other depths by interpolation
+MODEL_WEIGHT_DECAY = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+
+
+def model_loss(model: Ensemble, x, y, decays):
+    """Gaussian negative log-likelihood (up to constants), mean over samples and outputs, summed over
+    members; plus the log-variance bound penalty and weight decay, as in MBPO."""
+    mean, logvar = model(x)
+    nll = (((mean - y) ** 2) * torch.exp(-logvar) + logvar).mean((1, 2)).sum()
+    bounds = 0.01 * (model.max_logvar.sum() - model.min_logvar.sum())
+    decay = sum(d * 0.5 * w.square().sum() for d, w in zip(decays, model.weights))
+    return nll + bounds + decay, nll / len(x)
+
+
+@torch.no_grad()
+def holdout_errors(model: Ensemble, x, y):
+    """Mean squared error of each member's mean prediction on held-out data, (size,)."""
+    mean, _ = model(x.expand(len(model.weights[0]), *x.shape))
+    return ((mean - y) ** 2).mean((1, 2))
+
+
+def train_model(model: Ensemble, optimizer, inputs, targets, args: Args, rng: np.random.Generator):
+    """Fit the ensemble to all real data (MBPO): a held-out split, one bootstrap resample of the rest
+    per member, epochs of minibatches until no member's held-out error improves by 1% for
+    --model-patience epochs; each member keeps its best parameters. Returns the elites (the members
+    with the lowest held-out error), the last epoch's mean NLL, the elites' held-out MSE, the epochs."""
+    n, size = len(inputs), args.ensemble_size
+    n_holdout = max(1, min(int(n * args.model_holdout_ratio), args.model_max_holdout))
+    order = torch.from_numpy(rng.permutation(n)).to(inputs.device)
+    holdout, train = order[:n_holdout], order[n_holdout:]
+    model.input_mean.copy_(inputs[train].mean(0))
+    model.input_std.copy_(inputs[train].std(0, unbiased=False).clamp_min(1e-6))
+    x_hold, y_hold = inputs[holdout], targets[holdout]
+    depth = len(model.weights)
+    decays = np.interp(np.linspace(0, 1, depth), np.linspace(0, 1, len(MODEL_WEIGHT_DECAY)), MODEL_WEIGHT_DECAY)
+    boot = train[torch.from_numpy(rng.integers(len(train), size=(size, len(train)))).to(inputs.device)]
+    params = [*model.weights, *model.biases]
+    best = torch.full((size,), float("inf"), device=inputs.device)  # as MBPO: the first epoch always counts
+    best_params = [p.detach().clone() for p in params]
+    epoch, stale, train_nll = 0, 0, float("nan")
+    while stale <= args.model_patience and (args.model_max_epochs is None or epoch < args.model_max_epochs):
+        boot = torch.gather(boot, 1, torch.argsort(torch.rand(boot.shape, device=boot.device), 1))  # reshuffle rows
+        nll_sum = torch.zeros((), device=inputs.device)
+        for start in range(0, len(train), args.model_batch_size):
+            idx = boot[:, start:start + args.model_batch_size]  # (size, b): each member its own minibatch
+            loss, nll = model_loss(model, inputs[idx], targets[idx], decays)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            nll_sum += nll.detach() * idx.shape[1]
+        train_nll = nll_sum.item() / len(train)
+        epoch += 1
+        errors = holdout_errors(model, x_hold, y_hold)
+        improved = errors < 0.99 * best  # (best - error) / best > 1%
+        if improved.any():
+            best = torch.where(improved, errors, best)
+            with torch.no_grad():
+                for p, saved in zip(params, best_params):
+                    saved[improved] = p[improved]
+            stale = 0
+        else:
+            stale += 1
+    with torch.no_grad():
+        for p, saved in zip(params, best_params):
+            p.copy_(saved)
+    elites = torch.argsort(best)[: args.num_elites]
+    return elites, train_nll, best[elites].mean().item(), epoch
+
+
+@torch.no_grad()
+def model_step(model: Ensemble, elites, obs, actions):
+    """Sample (r, s') for every row from one elite picked at random per row (MBPO): the rows are put
+    in random order and cut into equal groups, one elite each, so all elites run in one batched call."""
+    n, k = len(obs), len(elites)
+    order = torch.randperm(n, device=obs.device)
+    order = torch.cat([order, order[: (-n) % k]])  # pad to a multiple of k; the padding is dropped
+    x = torch.cat([obs, actions], 1)[order].view(k, -1, obs.shape[1] + actions.shape[1])
+    mean, logvar = model(x, members=elites)
+    y = (mean + torch.randn_like(mean) * (0.5 * logvar).exp()).reshape(-1, mean.shape[-1])[:n]
+    sample = torch.empty_like(y)
+    sample[order[:n]] = y
+    return sample[:, 0], obs + sample[:, 1:]
+
+
+@torch.no_grad()
+def rollout(model: Ensemble, elites, actor, rb: ReplayBuffer, pool: ReplayBuffer, num: int, h: int, terminal_fn, gen):
+    """Branched rollouts (MBPO): `num` start states drawn uniformly from the real pool, `h` steps of
+    the current policy in the model, every step stored in the model pool; a branch stops where the
+    env's termination function says the episode would. Returns the transitions stored."""
+    obs = rb.obs[torch.randint(len(rb), (num,), generator=gen).to(rb.device)]
+    stored = 0
+    for _ in range(h):
+        actions, _, _ = actor.get_action(obs)
+        rewards, next_obs = model_step(model, elites, obs, actions)
+        done = terminal_fn(next_obs)
+        pool.add(obs, next_obs, actions, rewards, done)
+        stored += len(obs)
+        obs = next_obs[~done]
+        if len(obs) == 0:
+            break
+    return stored
+
+
+def resized(pool: ReplayBuffer, capacity: int) -> ReplayBuffer:
+    """A model pool of a new capacity holding the newest transitions of `pool` and their priorities
+    (the rollout horizon changed, and with it the room that --model-retain-epochs epochs need)."""
+    new = ReplayBuffer(capacity, pool.obs.shape[1:], pool.actions.shape[1:], pool.device, pool.prioritized,
+                       pool.alpha, pool.eps)
+    new.rng = pool.rng
+    keep = min(len(pool), capacity)
+    slots = (pool.pos - keep + np.arange(keep)) % pool.capacity  # oldest kept first
+    index = torch.from_numpy(slots).to(pool.device)
+    new.add(pool.obs[index], pool.next_obs[index], pool.actions[index], pool.rewards[index], pool.terminations[index])
+    if pool.prioritized:
+        new.tree.update(np.arange(keep), pool.tree[slots])
+        new.max_sigma = pool.max_sigma
+    return new
+
+
+def mixed_batch(rb: ReplayBuffer, pool: ReplayBuffer, n_real: int, n_model: int, beta: float) -> Batch:
+    """One SAC batch: n_real transitions from the real pool and n_model from the model pool, each part
+    drawn from its own sum tree with its own importance weights (Eqs. 8-9). `indices` holds the slots
+    of the model part after those of the real part; split them at n_real."""
+    parts = [p.sample(n, beta) for p, n in ((rb, n_real), (pool, n_model)) if n > 0]
+    if len(parts) == 1:
+        return parts[0]
+    return Batch(*(torch.cat(fields) for fields in zip(*(p[:6] for p in parts))),
+                 np.concatenate([p.indices for p in parts]))
+
+
+def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: float, td_reward: str):
+    """Per-sample errors of both twin critics on a batch.
+
+    Returns delta_q (2, B), Eq. (4), and the squared errors of the components that are on, stacked
+    as (K, 2, B) in the order Q, R, T: delta_q^2, delta_r^2 = (R_hat - r)^2 and
+    mean_dims((s'_hat - s')^2), and Q(s, a) of the first critic for logging.
+    """
+    q1, r1, s1 = qf1(batch.obs, batch.actions)
+    q2, r2, s2 = qf2(batch.obs, batch.actions)
+    with torch.no_grad():
+        next_actions, next_log_pi, _ = actor.get_action(batch.next_obs)
+        q1_next, _, _ = qf1_target(batch.next_obs, next_actions)
+        q2_next, _, _ = qf2_target(batch.next_obs, next_actions)
+        v_next = torch.min(q1_next, q2_next) - alpha * next_log_pi  # soft value of s'
+        # Eq. (4): the TD target uses MaCN's predicted reward, averaged over the twins and detached
+        # (computed under no_grad), so the Q loss trains no reward head
+        reward = batch.rewards
+        if r1 is not None and td_reward == "model":
+            reward = 0.5 * (r1 + r2)
+        target = reward + gamma * (1.0 - batch.terminations) * v_next
+    delta_q = torch.stack([q1, q2]) - target
+    squared = [delta_q.square()]
+    if r1 is not None:  # delta_R = R_hat(s, a) - r
+        squared.append((torch.stack([r1, r2]) - batch.rewards).square())
+    if s1 is not None:  # delta_T = T(s, a) - s', its square averaged over state dimensions
+        squared.append(torch.stack([(s1 - batch.next_obs).square().mean(1), (s2 - batch.next_obs).square().mean(1)]))
+    return delta_q, torch.stack(squared), q1
+
+
+def priorities(delta_q, squared, xi, replay: str):
+    """Raw priority sigma_i per sampled transition, averaged over the twin critics.
+    PER: |delta_Q| (Schaul et al.). MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
+    if replay == "per":
+        return delta_q.abs().mean(0)
+    return (xi[:, None] * squared.mean(1)).sum(0)
+
+
+def evaluate(actor, env, episodes: int, seed: int, device) -> list:
+    """Returns of `episodes` episodes of the deterministic policy tanh(mu(s)); episode i starts from
+    reset(seed=seed + i), so every evaluation of a run sees the same start states."""
+    returns = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, total = False, 0.0
+        while not done:
+            with torch.no_grad():
+                _, _, action = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+            obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return returns
+
+
+if __name__ == "__main__":
+    args = resolve_defaults(tyro.cli(Args))
+    check_args(args)
+    check_env(args.env_id)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    terminal_fn = TERMINATION[SUPPORTED[args.env_id]]
+
+    env = make_env(args.env_id)()
+    env.action_space.seed(args.seed)
+    eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
+    if args.capture_video:  # the first episode of every evaluation
+        try:  # before anything is written
+            eval_env.reset(seed=args.seed)
+            eval_env.render()
+        except Exception as e:
+            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
+        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
+                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    obs_shape, action_shape = env.observation_space.shape, env.action_space.shape
+    obs_dim, action_dim = int(np.prod(obs_shape)), int(np.prod(action_shape))
+
+    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
+    actor = Actor(obs_dim, env.action_space, args.hidden_sizes).to(device)
+    qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target.load_state_dict(qf1.state_dict())
+    qf2_target.load_state_dict(qf2.state_dict())
+    online_params = list(qf1.parameters()) + list(qf2.parameters())
+    target_params = list(qf1_target.parameters()) + list(qf2_target.parameters())
+    q_optimizer = torch.optim.Adam(online_params, lr=args.learning_rate)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+
+    target_entropy = -float(action_dim) if args.target_entropy is None else args.target_entropy
+    log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
+    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate)
+    alpha = log_alpha.exp().detach()  # a tensor, so that reading it never waits for the device
+
+    model = Ensemble(obs_dim, action_dim, args.model_hidden_sizes, args.ensemble_size).to(device)
+    model_optimizer = torch.optim.Adam(model.parameters(), lr=args.model_learning_rate)
+    model_rng = np.random.default_rng(args.seed)
+    rollout_gen = torch.Generator().manual_seed(args.seed)  # start states of the rollouts
+    elites = torch.arange(args.num_elites, device=device)
+
+    # both pools are prioritised with the same scheme, each in its own sum tree (Appendix B)
+    prioritized = dict(prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps)
+    rb = ReplayBuffer(args.buffer_size, obs_shape, action_shape, device, seed=args.seed, **prioritized)
+    h = horizon(args.rollout_schedule, 0)
+    pool = ReplayBuffer(model_pool_capacity(args, h), obs_shape, action_shape, device, seed=args.seed + 1, **prioritized)
+    n_real = int(args.batch_size * args.real_ratio)
+    n_model = args.batch_size - n_real
+    components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
+    loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
+    xi = torch.ones(len(components), device=device)
+    # logged as means over each update window: summed on the device, read once per window
+    stats_names = ["losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "charts/q_estimate"]
+    stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    window_stats = torch.zeros(len(stats_names), device=device)
+    seconds = dict(model_training=0.0, rollouts=0.0, sac_updates=0.0)  # per epoch, logged under time/
+    epoch_updates = 0
+
+    start_time, learning_start_time = time.time(), None
+    obs, _ = env.reset(seed=args.seed)
+    next_eval = args.eval_frequency if args.eval_frequency > 0 else None
+    last_eval_step = None
+    progress = tqdm(total=args.total_timesteps, unit="step", mininterval=2.0, disable=None)
+    critic_updates = 0
+    for global_step in range(1, args.total_timesteps + 1):
+        epoch = (global_step - 1) // args.steps_per_epoch
+        learning = global_step > args.learning_starts
+        if learning and (global_step - args.learning_starts - 1) % args.model_train_frequency == 0:
+            if learning_start_time is None:
+                learning_start_time = time.time()
+            # retrain the model on all real data, then a batch of branched rollouts from real states
+            t0 = time.time()
+            n = len(rb)
+            inputs = torch.cat([rb.obs[:n], rb.actions[:n]], 1)
+            targets = torch.cat([rb.rewards[:n, None], rb.next_obs[:n] - rb.obs[:n]], 1)
+            elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets, args, model_rng)
+            t1 = time.time()
+            if horizon(args.rollout_schedule, epoch) != h:
+                h = horizon(args.rollout_schedule, epoch)
+                pool = resized(pool, model_pool_capacity(args, h))
+            rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
+                    rollout_gen)
+            seconds["model_training"] += t1 - t0
+            seconds["rollouts"] += time.time() - t1
+            writer.add_scalar("losses/model_train_loss", train_nll, global_step)
+            writer.add_scalar("losses/model_holdout_loss", holdout_mse, global_step)
+            writer.add_scalar("charts/model_epochs", model_epochs, global_step)
+            writer.add_scalar("charts/rollout_horizon", h, global_step)
+            writer.add_scalar("charts/model_pool_size", len(pool), global_step)
+
+        if learning:
+            with torch.no_grad():
+                action, _, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+            action = action[0].cpu().numpy()
+        else:
+            action = env.action_space.sample()
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        # store s_{t+1} (the true last observation also at a truncation, which bootstraps) and
+        # `terminated`; the next stored transition starts from the reset observation
+        rb.add(obs[None], next_obs[None], action[None], [reward], [terminated])
+        if terminated or truncated:
+            writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+            writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+            progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.1f}", refresh=False)
+            obs, _ = env.reset()
+        else:
+            obs = next_obs
+
+        if learning:
+            t0 = time.time()
+            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+            for _ in range(args.updates_per_step):
+                batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
+                w = batch.weights
+                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
+                                                           args.gamma, args.td_reward)
+                component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                q_optimizer.zero_grad()
+                qf_loss.backward()
+                q_optimizer.step()
+                critic_updates += 1
+                epoch_updates += 1
+
+                # actor and temperature, importance-weighted too (Algorithm 1, line 8)
+                qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                qf2.requires_grad_(False)
+                pi, log_pi, _ = actor.get_action(batch.obs)
+                q1_pi, _, _ = qf1(batch.obs, pi)
+                q2_pi, _, _ = qf2(batch.obs, pi)
+                actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
+                actor_optimizer.zero_grad()
+                actor_loss.backward()
+                actor_optimizer.step()
+                qf1.requires_grad_(True)
+                qf2.requires_grad_(True)
+                if args.autotune:
+                    alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
+                    alpha_optimizer.zero_grad()
+                    alpha_loss.backward()
+                    alpha_optimizer.step()
+                    alpha = log_alpha.exp().detach()
+                else:
+                    alpha_loss = torch.zeros((), device=device)
+
+                with torch.no_grad():
+                    for p, tp in zip(online_params, target_params):
+                        tp.lerp_(p, args.tau)
+                    # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
+                    if args.replay != "uniform":
+                        sigma = priorities(delta_q, squared, xi, args.replay).cpu().numpy()
+                        if n_real:
+                            rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
+                        if n_model:
+                            pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
+                    loss_weights.add(component_losses)
+                    window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
+                        torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
+                        squared.mean((1, 2))])
+
+                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                    xi_values = loss_weights.end_window()
+                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                    for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                        writer.add_scalar(name, value, global_step)
+                    for c, value in zip(components, xi_values):
+                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                    writer.add_scalar("charts/beta", beta, global_step)
+                    sps = (global_step - args.learning_starts) / max(time.time() - learning_start_time, 1e-9)
+                    writer.add_scalar("charts/SPS", sps, global_step)
+                    window_stats.zero_()
+            seconds["sac_updates"] += time.time() - t0
+
+        if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:
+            for name, value in seconds.items():  # wall-clock of this epoch's parts
+                writer.add_scalar(f"time/{name}_s", value, global_step)
+            if epoch_updates:  # SAC updates alone, sampling and priority updates included
+                writer.add_scalar("charts/gradient_steps_per_second", epoch_updates / seconds["sac_updates"], global_step)
+            seconds, epoch_updates = dict.fromkeys(seconds, 0.0), 0
+        if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
+            returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
+            writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+            next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+        progress.update(1)
+    progress.close()
+
+    if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:
+        returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
+        writer.add_scalar("eval/episodic_return", np.mean(returns), args.total_timesteps)
+    if args.save_model:
+        path = f"runs/{run_name}/{args.exp_name}.pt"
+        torch.save({"actor": actor.state_dict(), "qf1": qf1.state_dict(), "qf2": qf2.state_dict(),
+                    "log_alpha": log_alpha.detach().cpu(), "model": model.state_dict(), "elites": elites.cpu(),
+                    "actor_optimizer": actor_optimizer.state_dict(), "q_optimizer": q_optimizer.state_dict(),
+                    "model_optimizer": model_optimizer.state_dict(), "args": asdict(args)}, path)
+        print(f"model saved to {path}", file=sys.stderr)
+    print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
+    env.close()
+    eval_env.close()
+    writer.close()
