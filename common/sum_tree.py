@@ -49,7 +49,7 @@ class SumTree:
         nodes = unique + self.capacity
         values = priorities[::-1][first_in_reversed]
         self.sums[nodes] = values
-        self.mins[nodes] = values
+        self.mins[nodes] = np.where(values > 0, values, np.inf)  # a zero priority is an empty leaf
         for _ in range(self.depth):
             nodes = nodes >> 1
             left, right = 2 * nodes, 2 * nodes + 1

@@ -58,6 +58,8 @@ def test_min_tree_ignores_empty_leaves_and_follows_updates():
     assert tree.min == 2.0
     tree.update(np.array([1]), np.array([4.0]))
     assert tree.min == 3.0
+    tree.update(np.array([0]), np.array([0.0]))  # emptied again (the frame replay does this): not the minimum
+    assert tree.min == 4.0 and tree.total == 4.0
     assert_consistent(tree)
 
 

@@ -1,0 +1,583 @@
+# Data-efficient Rainbow (van Hasselt et al. 2019) with a Model-augmented Critic Network (MaCN) and
+# Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022, on Atari. Equation
+# numbers refer to the MaPER paper; Table B.1 gives the defaults; the decisions it leaves open are in
+# README.md. Run: python maper_rainbow.py --env-id ALE/Pong-v5
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, Optional
+
+import ale_py
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from common import DynamicLossWeights, SumTree
+
+gym.register_envs(ale_py)
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    run_name: Optional[str] = None
+    """folder under runs/ for TensorBoard and the saved model (default: {env}__{exp_name}__{seed}__{time})"""
+    seed: int = 1
+    """seed of the experiment: the same seed gives the same run on CPU"""
+    torch_deterministic: bool = True
+    """sets `torch.backends.cudnn.deterministic`"""
+    cuda: bool = True
+    """use a GPU when there is one (everything runs on CPU without one)"""
+    track: bool = False
+    """log to Weights & Biases as well as TensorBoard"""
+    wandb_project_name: str = "maper"
+    """the Weights & Biases project"""
+    wandb_entity: Optional[str] = None
+    """the Weights & Biases entity (team)"""
+    capture_video: bool = False
+    """record the first episode of every evaluation to videos/{run_name}"""
+    save_model: bool = False
+    """write the network and the arguments to runs/{run_name}/{exp_name}.pt at the end"""
+
+    # Algorithm: data-efficient Rainbow with the paper's Table B.1 settings, on the Atari 100k protocol
+    env_id: str = "ALE/Pong-v5"
+    """an Atari game: ALE/<Game>-v5 or <Game>NoFrameskip-v4 (run with no sticky actions and 30 no-op starts either way)"""
+    total_timesteps: int = 100_000
+    """agent steps (4 frames each): 100,000 is Atari 100k"""
+    buffer_size: int = 1_000_000
+    """replay capacity in steps; each 84x84 frame is stored once (about 7 KB a step)"""
+    gamma: float = 0.99
+    """discount factor"""
+    batch_size: int = 32
+    """transitions per gradient step"""
+    learning_starts: int = 5_000
+    """agent steps of uniformly random actions before learning starts"""
+    learning_rate: float = 1e-4
+    """Adam learning rate"""
+    adam_eps: float = 1.5e-4
+    """Adam epsilon"""
+    max_grad_norm: float = 10.0
+    """gradient-norm clipping"""
+    train_frequency: int = 1
+    """agent steps between gradient steps (the replay period)"""
+    target_network_frequency: int = 2_000
+    """gradient steps between hard copies of the online network into the target network"""
+    n_step: int = 20
+    """length of the multi-step return"""
+    num_atoms: int = 51
+    """atoms of the return distribution (C51)"""
+    v_min: float = -10.0
+    """lowest atom"""
+    v_max: float = 10.0
+    """highest atom"""
+    noisy_std: float = 0.1
+    """initial noise scale sigma_0 of the noisy linear layers"""
+    hidden_size: int = 256
+    """hidden units of the dueling heads (and of MaCN's model head)"""
+
+    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
+    replay: Literal["uniform", "per", "maper"] = "maper"
+    """uniform (the paper's RANDOM), per (priority = the C51 cross-entropy), maper (priority Eq. (10))"""
+    model_heads: Literal["both", "reward", "transition", "none"] = "both"
+    """MaCN's model heads; `none` is DER's original network"""
+    loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
+    """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
+    td_reward: Literal["model", "real"] = "real"
+    """n-step return in the TD target: the real one (the paper's choice for Rainbow) or MaCN's prediction (detached)"""
+    per_alpha: float = 0.5
+    """priority exponent alpha, Eq. (8)"""
+    per_beta: float = 0.4
+    """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 over the run"""
+    per_eps: float = 1e-6
+    """added to every raw priority: p = (sigma + eps)^alpha"""
+    dwa_temperature: float = 50.0
+    """temperature T of the dynamic weight averaging"""
+    loss_window: int = 64
+    """gradient steps per update window of the dynamic loss weights"""
+
+    # Evaluation
+    eval_frequency: int = 0
+    """agent steps between evaluations with the noise off (0: only at the end, as Atari 100k does)"""
+    eval_episodes: int = 10
+    """episodes per evaluation, scored on the game's real score (0: no evaluation)"""
+
+
+HISTORY = 4  # frames per state
+FEATURES = 64 * 3 * 3  # DER's CNN feature size on 84x84 inputs
+
+
+def fail(message: str):
+    """Stop at start-up with a clear message and exit code 1: nothing has been run or written."""
+    raise SystemExit(f"maper_rainbow.py: error: {message}")
+
+
+def check_args(args: Args):
+    if min(args.total_timesteps, args.buffer_size, args.batch_size, args.train_frequency, args.n_step,
+           args.target_network_frequency, args.loss_window, args.hidden_size) < 1:
+        fail("--total-timesteps, --buffer-size, --batch-size, --train-frequency, --n-step, "
+             "--target-network-frequency, --loss-window and --hidden-size must all be positive")
+    if args.buffer_size < args.n_step + HISTORY + 2:
+        fail(f"--buffer-size {args.buffer_size} cannot hold one {args.n_step}-step transition and its frames")
+    if args.learning_starts < args.n_step + 1:
+        fail(f"--learning-starts {args.learning_starts} must exceed --n-step {args.n_step}: "
+             "the first sample needs a finished n-step window")
+    if args.num_atoms < 2 or args.v_min >= args.v_max:
+        fail("need --num-atoms >= 2 and --v-min < --v-max")
+    if not (0 <= args.gamma <= 1 and args.learning_rate > 0 and args.adam_eps > 0 and args.max_grad_norm > 0):
+        fail("need 0 <= --gamma <= 1 and positive --learning-rate, --adam-eps and --max-grad-norm")
+    if args.noisy_std < 0:
+        fail("--noisy-std must be >= 0")
+    if args.per_alpha < 0:
+        fail(f"--per-alpha must be >= 0 (0 is uniform sampling), got {args.per_alpha}")
+    if not 0 <= args.per_beta <= 1:
+        fail(f"--per-beta must lie in [0, 1], got {args.per_beta}")
+    if args.per_eps <= 0 or args.dwa_temperature <= 0:
+        fail("--per-eps and --dwa-temperature must be positive")
+    if args.replay == "maper" and args.model_heads == "none":
+        fail("--replay maper needs at least one model head: use --model-heads both|reward|transition, "
+             "or --replay uniform|per for DER's original network")
+    if args.td_reward == "model" and args.model_heads in ("none", "transition"):
+        fail("--td-reward model needs the reward head: --model-heads both|reward")
+    if args.eval_frequency < 0 or args.eval_episodes < 0:
+        fail("--eval-frequency and --eval-episodes must be >= 0")
+
+
+def check_env(env_id: str):
+    """Refuse anything but an Atari game on the Atari 100k protocol, before anything runs."""
+    if not (env_id.startswith("ALE/") or env_id.endswith("NoFrameskip-v4")):
+        hint = "continuous-control envs are for maper_sac.py, maper_td3.py and maper_mbpo.py"
+        if env_id.endswith(("-v0", "-v4")) and env_id.split("-v")[0] in {s.split("NoFrameskip")[0] for s in gym.registry
+                                                                         if s.endswith("NoFrameskip-v4")}:
+            hint = f"use ALE/{env_id.split('-v')[0]}-v5 or {env_id.split('-v')[0]}NoFrameskip-v4 (its frame skip is random)"
+        fail(f"{env_id} is not an Atari game id that maper_rainbow.py takes (ALE/<Game>-v5 or <Game>NoFrameskip-v4); {hint}")
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as e:
+        fail(f"unknown Atari id {env_id!r} ({e}); e.g. ALE/Pong-v5, ALE/RoadRunner-v5, BreakoutNoFrameskip-v4")
+
+
+def make_env(env_id: str, render_mode: Optional[str] = None):
+    """The Atari 100k protocol: no sticky actions, the minimal action set, 30 no-op starts, frame skip
+    4 with max-pooling of the last two frames, 84x84 grey, at most 108,000 frames per episode.
+    Rewards and episode ends stay the game's: clipping and life-loss terminals are for learning only
+    and happen in the training loop; RecordEpisodeStatistics therefore sees the real score."""
+    env = gym.make(env_id, frameskip=1, repeat_action_probability=0.0, full_action_space=False,
+                   max_num_frames_per_episode=108_000, render_mode=render_mode)
+    env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84, terminal_on_life_loss=False,
+                                          grayscale_obs=True, scale_obs=False)
+    return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+class FrameReplay:
+    """Prioritised (or uniform) replay of n-step transitions that stores every 84x84 frame once.
+
+    Slot t holds the newest frame of s_t, a_t, the clipped r_t, `terminal` (no bootstrap after this
+    step: game over or a lost life) and `end` (the episode ends here; slot t+1 then holds its final
+    frame, which starts no transition). A state is rebuilt from the HISTORY frames up to its slot,
+    with zeros before the start of its episode (as the agent saw it). The n-step window of slot t
+    runs until n steps or its first terminal/end: G = sum_k gamma^k r_{t+k}, and the bootstrap state is
+    the slot after it, with discount gamma^m (0 after a terminal). A slot is sampleable (priority > 0
+    in the sum tree) only once its window is complete, so no transition crosses an episode boundary
+    and none at an episode's end is dropped; overwriting a slot empties it and the HISTORY - 1 slots
+    after it, whose states have lost a frame. Uniform replay uses the same tree with priority 1."""
+
+    def __init__(self, capacity: int, n_step: int, gamma: float, device, prioritized: bool, alpha: float = 0.5,
+                 eps: float = 1e-6, seed: Optional[int] = None):
+        self.capacity, self.n_step, self.gamma, self.device = capacity, n_step, gamma, device
+        self.prioritized, self.alpha, self.eps = prioritized, alpha, eps
+        self.frames = torch.empty((capacity, 84, 84), dtype=torch.uint8, device=device)  # pages fill as used
+        self.actions = np.zeros(capacity, np.int64)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.terminals = np.zeros(capacity, bool)
+        self.ends = np.zeros(capacity, bool)
+        self.step_in_episode = np.zeros(capacity, np.int64)  # frames of the same episode before this one
+        self.tree = SumTree(capacity)
+        self.max_sigma = 1.0
+        self.rng = np.random.default_rng(seed)
+        self.pos, self.episode_step = 0, 0
+
+    def bytes_per_slot(self) -> float:
+        arrays = (self.actions, self.rewards, self.terminals, self.ends, self.step_in_episode)
+        tree = (self.tree.sums.nbytes + self.tree.mins.nbytes) / self.capacity
+        return self.frames[0].numel() * self.frames.element_size() + sum(a.itemsize for a in arrays) + tree
+
+    def _write(self, frame, action: int, reward: float, terminal: bool, end: bool):
+        p = self.pos
+        self.frames[p] = torch.as_tensor(frame, device=self.device)
+        self.actions[p], self.rewards[p], self.terminals[p], self.ends[p] = action, reward, terminal, end
+        self.step_in_episode[p] = self.episode_step
+        # the old transition at p, and the old states that used its frame, are gone
+        self.tree.update((p + np.arange(HISTORY)) % self.capacity, np.zeros(HISTORY))
+        self.pos = (p + 1) % self.capacity
+        self.episode_step += 1
+        return p
+
+    def _complete(self, slots: np.ndarray):
+        """These slots' windows are complete: they enter the tree with the largest priority so far."""
+        if len(slots):
+            self.tree.update(slots % self.capacity, np.full(len(slots), self.max_sigma**self.alpha if self.prioritized else 1.0))
+
+    def add(self, frame, action: int, reward: float, terminal: bool, end: bool, final_frame=None):
+        """One agent step from state s_t (whose newest frame is `frame`); at an episode end also the
+        final frame of s_{t+1}."""
+        p = self._write(frame, action, reward, terminal, end)
+        if self.step_in_episode[p] >= self.n_step:  # s_t is the bootstrap state of slot t - n
+            self._complete(np.array([p - self.n_step]))
+        if end:
+            if final_frame is None:
+                raise ValueError("an episode end needs the final frame, the bootstrap state of a truncated episode")
+            self._write(final_frame, 0, 0.0, False, False)
+            pending = min(self.n_step, self.step_in_episode[p] + 1)  # slots p - pending + 1 .. p
+            self._complete(p - np.arange(pending))
+            self.episode_step = 0
+
+    def states(self, slots: np.ndarray) -> torch.Tensor:
+        """The stacked states (B, HISTORY, 84, 84) at these slots, zeros before their episode's start."""
+        back = np.arange(HISTORY - 1, -1, -1)  # oldest frame first
+        index = torch.from_numpy(((slots[:, None] - back) % self.capacity).reshape(-1)).to(self.device)
+        frames = self.frames.index_select(0, index).view(len(slots), HISTORY, 84, 84)
+        inside = torch.from_numpy(back[None] <= self.step_in_episode[slots][:, None]).to(self.device)
+        return frames * inside[:, :, None, None]
+
+    def sample(self, batch_size: int, beta: float):
+        """Stratified proportional sampling (Eq. 8) over complete slots; returns states, actions,
+        n-step returns, bootstrap discounts gamma^m (0 after a terminal), bootstrap states,
+        importance weights (Eq. 9; ones for uniform replay) and the slots."""
+        total = self.tree.total
+        if total <= 0:
+            raise ValueError("no complete n-step transition in the replay yet")
+        points = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
+        slots = self.tree.find(np.minimum(points, np.nextafter(total, 0.0)))
+        if self.prioritized:
+            weights = (self.tree[slots] / self.tree.min) ** -beta
+        else:
+            weights = np.ones(batch_size)
+        return (*self.transitions(slots), torch.as_tensor(weights, dtype=torch.float32, device=self.device), slots)
+
+    def transitions(self, slots: np.ndarray):
+        """States, actions, n-step returns, discounts and bootstrap states of these slots."""
+        batch_size = len(slots)
+        window = (slots[:, None] + np.arange(self.n_step)) % self.capacity  # (B, n)
+        stop = self.terminals[window] | self.ends[window]
+        counted = (np.cumsum(stop, 1) - stop) == 0  # steps up to and including the first stop
+        returns = (self.rewards[window] * self.gamma ** np.arange(self.n_step) * counted).sum(1)
+        stopped, first = stop.any(1), stop.argmax(1)
+        m = np.where(stopped, first + 1, self.n_step)
+        no_bootstrap = stopped & self.terminals[window[np.arange(batch_size), first]]
+        discounts = np.where(no_bootstrap, 0.0, self.gamma**m)
+        f32 = dict(dtype=torch.float32, device=self.device)
+        return (self.states(slots), torch.as_tensor(self.actions[slots], device=self.device),
+                torch.as_tensor(returns, **f32), torch.as_tensor(discounts, **f32),
+                self.states((slots + m) % self.capacity))
+
+    def update_priorities(self, slots: np.ndarray, sigma) -> None:
+        """Store p = (sigma + eps)^alpha for the sampled slots (Eqs. 7-8). No-op for uniform replay."""
+        if not self.prioritized:
+            return
+        sigma = np.asarray(sigma.detach().cpu().numpy() if isinstance(sigma, torch.Tensor) else sigma, np.float64)
+        bad = ~np.isfinite(sigma) | (sigma < 0)
+        if bad.any():
+            raise ValueError(f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), e.g. "
+                             f"{sigma[bad][:3].tolist()}: the network has diverged; try a lower --learning-rate")
+        raw = sigma + self.eps
+        self.max_sigma = max(self.max_sigma, float(raw.max()))
+        self.tree.update(slots, raw**self.alpha)
+
+
+class NoisyLinear(nn.Module):
+    """Linear layer with factorised Gaussian noise on its weights (Fortunato et al. 2018); in eval()
+    mode it uses the mean weights only (noise off)."""
+
+    def __init__(self, in_features: int, out_features: int, std_init: float):
+        super().__init__()
+        bound = in_features**-0.5
+        self.weight_mu = nn.Parameter(torch.empty(out_features, in_features).uniform_(-bound, bound))
+        self.weight_sigma = nn.Parameter(torch.full((out_features, in_features), std_init * bound))
+        self.bias_mu = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+        self.bias_sigma = nn.Parameter(torch.full((out_features,), std_init * bound))
+        self.register_buffer("eps_in", torch.zeros(in_features))
+        self.register_buffer("eps_out", torch.zeros(out_features))
+        self.reset_noise()
+
+    def reset_noise(self):
+        f = lambda x: x.sign() * x.abs().sqrt()  # noqa: E731
+        self.eps_in.copy_(f(torch.randn_like(self.eps_in)))
+        self.eps_out.copy_(f(torch.randn_like(self.eps_out)))
+
+    def forward(self, x):
+        if not self.training:
+            return F.linear(x, self.weight_mu, self.bias_mu)
+        weight = self.weight_mu + self.weight_sigma * torch.outer(self.eps_out, self.eps_in)
+        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
+
+
+class MaCN(nn.Module):
+    """DER's network with MaCN's model heads (Sec. 2.2): the CNN feature phi(s) feeds the dueling noisy
+    C51 heads, and (phi(s), one-hot a) feeds one small head whose outputs are [R_hat, phi_hat(s_{t+n})]
+    (only the heads that are on): the predicted n-step return and the predicted feature n steps on."""
+
+    def __init__(self, num_actions: int, args: Args, reward_head: bool, transition_head: bool):
+        super().__init__()
+        self.num_actions, self.num_atoms = num_actions, args.num_atoms
+        self.reward_head, self.transition_head = reward_head, transition_head
+        self.features = nn.Sequential(nn.Conv2d(HISTORY, 32, 5, stride=5), nn.ReLU(), nn.Conv2d(32, 64, 5, stride=5),
+                                      nn.ReLU(), nn.Flatten())
+        h, std = args.hidden_size, args.noisy_std
+        self.value = nn.Sequential(NoisyLinear(FEATURES, h, std), nn.ReLU(), NoisyLinear(h, args.num_atoms, std))
+        self.advantage = nn.Sequential(NoisyLinear(FEATURES, h, std), nn.ReLU(),
+                                       NoisyLinear(h, num_actions * args.num_atoms, std))
+        outputs = int(reward_head) + FEATURES * int(transition_head)
+        self.model = nn.Sequential(nn.Linear(FEATURES + num_actions, h), nn.ReLU(), nn.Linear(h, outputs)) if outputs else None
+
+    def forward(self, obs):
+        """Log-probabilities of the return distribution (B, A, atoms) and the feature phi(s) (B, 576)."""
+        phi = self.features(obs.float() / 255.0)
+        value = self.value(phi).view(-1, 1, self.num_atoms)
+        advantage = self.advantage(phi).view(-1, self.num_actions, self.num_atoms)
+        return (value + advantage - advantage.mean(1, keepdim=True)).log_softmax(-1), phi
+
+    def predict(self, phi, actions):
+        """R_hat(s, a) (B,) or None and phi_hat(s_{t+n}) (B, 576) or None."""
+        if self.model is None:
+            return None, None
+        out = self.model(torch.cat([phi, F.one_hot(actions, self.num_actions).float()], 1))
+        r_hat = out[:, 0] if self.reward_head else None
+        phi_hat = out[:, int(self.reward_head):] if self.transition_head else None
+        return r_hat, phi_hat
+
+    def reset_noise(self):
+        for module in self.modules():
+            if isinstance(module, NoisyLinear):
+                module.reset_noise()
+
+
+def project_distribution(returns, discounts, next_probs, support):
+    """C51's projection (Bellemare et al. 2017) of G + discount * Z, Z ~ next_probs on `support`, back
+    onto `support`: each atom's mass is split between the two nearest atoms (all of it on one when
+    it lands exactly), after clamping to [v_min, v_max]. returns, discounts (B,); next_probs (B, N)."""
+    v_min, v_max, n = support[0].item(), support[-1].item(), len(support)
+    delta = (v_max - v_min) / (n - 1)
+    tz = (returns[:, None] + discounts[:, None] * support[None]).clamp(v_min, v_max)
+    b = (tz - v_min) / delta
+    lower, upper = b.floor().long(), b.ceil().long()
+    # b on an atom: lower == upper would give it no mass; move one of them by one atom
+    lower[(upper > 0) & (lower == upper)] -= 1
+    upper[(lower < n - 1) & (lower == upper)] += 1
+    m = torch.zeros_like(next_probs)
+    m.scatter_add_(1, lower, next_probs * (upper.float() - b))
+    m.scatter_add_(1, upper, next_probs * (b - lower.float()))
+    return m
+
+
+def losses(q_network, target_network, batch, support, td_reward: str):
+    """Per-sample errors on a batch: the components that are on, stacked (K, B) in the order Q, R, T:
+    the C51 cross-entropy (Rainbow's TD error, the Q part of Eqs. 5 and 10), delta_R^2 with
+    delta_R = R_hat(s, a) - G^(n), and mean_dims((phi_hat - phi(s_{t+n}))^2) against the detached
+    feature of the bootstrap state; and Q(s, a) for logging."""
+    obs, actions, returns, discounts, next_obs = batch[:5]
+    log_probs, phi = q_network(obs)
+    log_probs_a = log_probs[torch.arange(len(actions)), actions]
+    r_hat, phi_hat = q_network.predict(phi, actions)
+    with torch.no_grad():
+        next_log_probs, next_phi = q_network(next_obs)
+        next_actions = (next_log_probs.exp() * support).sum(-1).argmax(1)  # double Q: the online net picks
+        target_log_probs, _ = target_network(next_obs)
+        next_probs = target_log_probs[torch.arange(len(actions)), next_actions].exp()
+        g = r_hat if td_reward == "model" else returns  # the paper keeps the real n-step return
+        m = project_distribution(g, discounts, next_probs, support)
+        q_values = (log_probs_a.exp() * support).sum(-1)
+    errors = [-(m * log_probs_a).sum(-1)]
+    if r_hat is not None:
+        errors.append((r_hat - returns).square())
+    if phi_hat is not None:
+        errors.append((phi_hat - next_phi).square().mean(1))
+    return torch.stack(errors), q_values
+
+
+def priorities(errors, xi, replay: str):
+    """Raw priority sigma_i per sampled transition. PER: the cross-entropy (Rainbow's choice). MaPER,
+    Eq. (10): sum_k xi_k * error of component k, the cross-entropy standing in for delta_Q^2."""
+    if replay == "per":
+        return errors[0]
+    return (xi[:, None] * errors).sum(0)
+
+
+def act(q_network, stack: np.ndarray, support, device) -> int:
+    with torch.no_grad():
+        log_probs, _ = q_network(torch.as_tensor(stack, device=device)[None])
+        return int((log_probs.exp() * support).sum(-1).argmax(1).item())
+
+
+def evaluate(q_network, env, episodes: int, seed: int, support, device) -> list:
+    """The game's real score over `episodes` episodes with the noise off (greedy in the mean
+    weights); episode i starts from reset(seed=seed + i)."""
+    q_network.eval()
+    scores = []
+    for i in range(episodes):
+        frame, _ = env.reset(seed=seed + i)
+        stack = np.zeros((HISTORY, 84, 84), np.uint8)
+        stack[-1] = frame
+        done, total = False, 0.0
+        while not done:
+            frame, reward, terminated, truncated, _ = env.step(act(q_network, stack, support, device))
+            stack = np.roll(stack, -1, 0)
+            stack[-1] = frame
+            total += float(reward)
+            done = terminated or truncated
+        scores.append(total)
+    q_network.train()
+    return scores
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    check_args(args)
+    check_env(args.env_id)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    env = make_env(args.env_id)
+    env.action_space.seed(args.seed)
+    if not isinstance(env.action_space, gym.spaces.Discrete):
+        fail(f"{args.env_id} has a {env.action_space} action space; Rainbow needs discrete actions")
+    eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)
+    if args.capture_video:  # the first episode of every evaluation
+        try:  # before anything is written
+            eval_env.reset(seed=args.seed)
+            eval_env.render()
+        except Exception as e:
+            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
+        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
+                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+
+    num_actions = int(env.action_space.n)
+    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
+    q_network = MaCN(num_actions, args, **heads).to(device)
+    target_network = MaCN(num_actions, args, **heads).to(device)
+    target_network.load_state_dict(q_network.state_dict())
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    support = torch.linspace(args.v_min, args.v_max, args.num_atoms, device=device)
+
+    rb = FrameReplay(args.buffer_size, args.n_step, args.gamma, device, prioritized=args.replay != "uniform",
+                     alpha=args.per_alpha, eps=args.per_eps, seed=args.seed)
+    components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
+    loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
+    xi = torch.ones(len(components), device=device)
+    # logged as means over each update window: summed on the device, read once per window
+    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate"]
+    stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    window_stats = torch.zeros(len(stats_names), device=device)
+
+    start_time, learning_start_time = time.time(), None
+    frame, info = env.reset(seed=args.seed)
+    lives = info.get("lives", 0)
+    stack = np.zeros((HISTORY, 84, 84), np.uint8)  # zeros before the episode's first frame, as in the replay
+    stack[-1] = frame
+    next_eval = args.eval_frequency if args.eval_frequency > 0 else None
+    last_eval_step = None
+    progress = tqdm(total=args.total_timesteps, unit="step", mininterval=2.0, disable=None)
+    updates, train_seconds = 0, 0.0
+    for global_step in range(1, args.total_timesteps + 1):
+        learning = global_step > args.learning_starts
+        action = act(q_network, stack, support, device) if learning else int(env.action_space.sample())
+        frame, reward, terminated, truncated, info = env.step(action)
+        # for learning only: rewards clipped to [-1, 1], and a lost life is terminal (no bootstrap)
+        life_lost = info.get("lives", 0) < lives
+        lives = info.get("lives", 0)
+        end = terminated or truncated
+        rb.add(stack[-1], action, float(np.clip(reward, -1.0, 1.0)), terminated or life_lost, end,
+               final_frame=frame if end else None)
+        if end:
+            writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+            writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+            progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.0f}", refresh=False)
+            frame, info = env.reset()
+            lives = info.get("lives", 0)
+            stack[:] = 0
+        else:
+            stack = np.roll(stack, -1, 0)
+        stack[-1] = frame
+
+        if learning and global_step % args.train_frequency == 0:
+            if learning_start_time is None:
+                learning_start_time = time.time()
+            t0 = time.time()
+            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+            q_network.reset_noise()  # new noise for acting and learning, every replay period
+            target_network.reset_noise()
+            batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
+            w = batch[5]
+            errors, q_values = losses(q_network, target_network, batch, support, args.td_reward)
+            component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
+            loss = (xi * component_losses).sum()  # Eq. (5)
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+            optimizer.step()
+            updates += 1
+            if updates % args.target_network_frequency == 0:
+                target_network.load_state_dict(q_network.state_dict())
+
+            with torch.no_grad():
+                # Algorithm 1, line 9: new priorities of the sampled transitions
+                if args.replay != "uniform":
+                    rb.update_priorities(batch[6], priorities(errors, xi, args.replay))
+                loss_weights.add(component_losses)
+                window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean()]), errors.mean(1)])
+
+            if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                xi_values = loss_weights.end_window()
+                xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                    writer.add_scalar(name, value, global_step)
+                for c, value in zip(components, xi_values):
+                    writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                writer.add_scalar("charts/beta", beta, global_step)
+                sps = (global_step - args.learning_starts) / max(time.time() - learning_start_time, 1e-9)
+                writer.add_scalar("charts/SPS", sps, global_step)
+                # gradient steps alone (sampling and priority updates included); the read-back of the
+                # window's losses above has waited for the device
+                writer.add_scalar("charts/gradient_steps_per_second", updates / max(train_seconds + time.time() - t0, 1e-9),
+                                  global_step)
+                window_stats.zero_()
+            train_seconds += time.time() - t0
+
+        if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
+            scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device)
+            writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
+            next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+        progress.update(1)
+    progress.close()
+
+    if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:
+        scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device)  # the final policy
+        writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
+        print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
+    if args.save_model:
+        path = f"runs/{run_name}/{args.exp_name}.pt"
+        torch.save({"q_network": q_network.state_dict(), "optimizer": optimizer.state_dict(), "args": asdict(args)}, path)
+        print(f"model saved to {path}", file=sys.stderr)
+    print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
+    env.close()
+    eval_env.close()
+    writer.close()

@@ -1,0 +1,172 @@
+"""maper_rainbow.py: the frame replay's n-step returns and stacks against hand-built episodes (episode
+ends inside the window, a lost life, wrap-around), its memory per transition, the C51 projection by
+hand, MaCN's action-conditioned heads, smoke runs in every replay mode, bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+import maper_rainbow as rainbow
+from helpers import expected_keys, run_script, scalars
+
+GAMMA = 0.5
+
+
+def frame(value: int) -> np.ndarray:
+    return np.full((84, 84), value, np.uint8)
+
+
+def play(rb, episodes):
+    """episodes: lists of (reward, terminal) per step plus how each ends ('terminated'/'truncated').
+    Frame values are 20 * episode + step + 1 (0 stays the padding), the final frame's included."""
+    for e, (steps, how) in enumerate(episodes):
+        for t, (reward, life_lost) in enumerate(steps):
+            last = t == len(steps) - 1
+            end = last
+            terminal = life_lost or (last and how == "terminated")
+            rb.add(frame(20 * e + t + 1), t % 3, reward, terminal, end, final_frame=frame(20 * e + t + 2) if end else None)
+
+
+def sampleable(rb) -> np.ndarray:
+    return np.flatnonzero(rb.tree[np.arange(rb.capacity)] > 0)
+
+
+def stack_values(states) -> np.ndarray:
+    return states[:, :, 0, 0].numpy().astype(int)  # (B, HISTORY): one value per frame
+
+
+# episode 0: 5 steps, a life lost after step 1, terminated at the end; episode 1: 3 steps, truncated
+EPISODES = [([(1.0, False), (2.0, True), (3.0, False), (4.0, False), (5.0, False)], "terminated"),
+            ([(1.0, False), (1.0, False), (1.0, False)], "truncated")]
+
+
+def test_every_step_of_every_episode_is_a_transition_and_no_final_frame_is():
+    rb = rainbow.FrameReplay(100, n_step=3, gamma=GAMMA, device="cpu", prioritized=True)
+    play(rb, EPISODES)
+    # slots 0-4 episode 0, 5 its final frame, 6-8 episode 1, 9 its final frame
+    np.testing.assert_array_equal(sampleable(rb), [0, 1, 2, 3, 4, 6, 7, 8])
+
+
+def test_n_step_returns_discounts_and_bootstrap_states_by_hand():
+    rb = rainbow.FrameReplay(100, n_step=3, gamma=GAMMA, device="cpu", prioritized=True)
+    play(rb, EPISODES)
+    slots = np.array([0, 1, 2, 3, 4, 6, 7, 8])
+    states, actions, returns, discounts, next_states = rb.transitions(slots)
+    g = GAMMA
+    expected_returns = [1 + g * 2,  # slot 0: stops at the lost life after step 1
+                        2,  # slot 1: the lost life itself
+                        3 + g * 4 + g * g * 5,  # slot 2: three steps, the last one terminal
+                        4 + g * 5, 5,  # slots 3, 4: cut by the game over
+                        1 + g + g * g, 1 + g, 1]  # episode 1: cut by the truncation
+    expected_discounts = [0, 0, 0, 0, 0, g**3, g**2, g]  # terminal: no bootstrap; truncated: from the final frame
+    np.testing.assert_allclose(returns.numpy(), expected_returns, rtol=1e-6)
+    np.testing.assert_allclose(discounts.numpy(), expected_discounts, rtol=1e-6)
+    np.testing.assert_array_equal(actions.numpy(), [0, 1, 2, 0, 1, 0, 1, 2])
+    # newest frame of each bootstrap state: slot t + m (m = steps counted), the final frame after an end
+    np.testing.assert_array_equal(stack_values(next_states)[:, -1], [3, 3, 6, 6, 6, 24, 24, 24])
+
+
+def test_stacks_pad_with_zeros_before_the_episode_start_and_never_mix_episodes():
+    rb = rainbow.FrameReplay(100, n_step=3, gamma=GAMMA, device="cpu", prioritized=False)
+    play(rb, EPISODES)
+    states = stack_values(rb.states(np.array([0, 2, 4, 5, 6, 8, 9])))
+    np.testing.assert_array_equal(states, [[0, 0, 0, 1], [0, 1, 2, 3], [2, 3, 4, 5], [3, 4, 5, 6],
+                                           [0, 0, 0, 21], [0, 21, 22, 23], [21, 22, 23, 24]])
+
+
+def test_wrap_around_empties_overwritten_slots_and_the_states_that_lost_a_frame():
+    rb = rainbow.FrameReplay(16, n_step=3, gamma=GAMMA, device="cpu", prioritized=True)
+    long_episode = [([(0.0, False)] * 12, "terminated"), ([(0.0, False)] * 8, "truncated")]
+    # episode 0 in slots 0-11 and its final frame in 12; episode 1 in 13-15 and 0-4, its final frame in 5
+    play(rb, long_episode)
+    valid = sampleable(rb)
+    states, _, _, _, next_states = rb.transitions(valid)
+    values, nexts = stack_values(states), stack_values(next_states)
+    for state, nxt in zip(values, nexts):
+        real = state[state > 0]
+        assert np.all(np.diff(real) == 1)  # consecutive frames of one episode
+        assert real[-1] // 20 == nxt[-1] // 20  # the bootstrap state is in the same episode
+    # 6-8 (episode 0) lost frames to the overwrite, 5 and 12 are final frames; 9-11 keep theirs
+    assert set(valid) == {9, 10, 11, 13, 14, 15, 0, 1, 2, 3, 4}
+
+
+def test_memory_per_stored_transition_fits_a_1e6_replay_in_7_5_gb():
+    rb = rainbow.FrameReplay(100_000, n_step=20, gamma=0.99, device="cpu", prioritized=True)
+    per_slot = rb.bytes_per_slot()
+    assert 84 * 84 <= per_slot < 84 * 84 + 100  # one frame, not two stacks of four (56 KB)
+    assert per_slot * 1_000_000 < 7.5e9
+
+
+def test_c51_projection_by_hand():
+    support = torch.tensor([-1.0, 0.0, 1.0])
+    probs = torch.tensor([[0.2, 0.3, 0.5], [0.2, 0.3, 0.5], [0.2, 0.3, 0.5]])
+    returns, discounts = torch.tensor([0.5, 0.0, 0.9]), torch.tensor([0.5, 0.0, 1.0])
+    m = rainbow.project_distribution(returns, discounts, probs, support)
+    # row 0: atoms land on 0, 0.5, 1: 0.2 on atom 1; 0.3 split 0.15/0.15 between atoms 1 and 2; 0.5 on atom 2
+    # row 1: no bootstrap, G = 0 exactly: all mass on atom 1
+    # row 2: 0.9 + z = -0.1, 0.9, 1.9 -> clamped 1.0: 0.2 as 0.1/0.9 on atoms 0/1, 0.3 as 0.1/0.9 on 1/2, 0.5 on 2
+    expected = torch.tensor([[0.0, 0.35, 0.65], [0.0, 1.0, 0.0], [0.02, 0.18 + 0.03, 0.27 + 0.5]])
+    torch.testing.assert_close(m, expected)
+
+
+def test_model_heads_are_conditioned_on_the_action():
+    torch.manual_seed(0)
+    net = rainbow.MaCN(4, rainbow.Args(hidden_size=16), reward_head=True, transition_head=True)
+    phi = torch.rand(2, rainbow.FEATURES)
+    r0, t0 = net.predict(phi, torch.tensor([0, 0]))
+    r1, t1 = net.predict(phi, torch.tensor([1, 1]))
+    assert t0.shape == (2, rainbow.FEATURES) and not torch.allclose(r0, r1) and not torch.allclose(t0, t1)
+    assert rainbow.MaCN(4, rainbow.Args(hidden_size=16), False, False).predict(phi, torch.tensor([0, 0])) == (None, None)
+
+
+def test_noise_is_off_in_eval_mode():
+    layer = rainbow.NoisyLinear(5, 3, 0.5)
+    x = torch.randn(2, 5)
+    layer.eval()
+    torch.testing.assert_close(layer(x), x @ layer.weight_mu.T + layer.bias_mu)
+    layer.train()
+    assert not torch.allclose(layer(x), x @ layer.weight_mu.T + layer.bias_mu)
+
+
+# Pong (an untrained agent loses 21-0 within ~1,000 steps, so evaluations end): random until 100, then
+# one gradient step per step, 200 in all (20 windows of 10), and one evaluation episode at the end
+SMOKE = ["--env-id", "ALE/Pong-v5", "--total-timesteps", "300", "--learning-starts", "100", "--n-step", "3",
+         "--buffer-size", "1000", "--batch-size", "8", "--hidden-size", "32", "--loss-window", "10",
+         "--eval-episodes", "1", "--no-cuda"]
+KEYS = {"charts/SPS", "charts/gradient_steps_per_second", "losses/qf_loss", "losses/c51_loss", "losses/td_error",
+        "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return"}
+MODES = [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("maper", "both"), ("maper", "reward"),
+         ("maper", "transition")]
+
+
+@pytest.mark.parametrize("replay,heads", MODES)
+def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
+    run_script("maper_rainbow.py", tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke",
+               "--save-model")
+    logged = scalars(tmp_path / "runs" / "smoke")
+    wanted, unwanted = expected_keys(KEYS, heads)
+    assert wanted <= set(logged), wanted - set(logged)
+    assert not unwanted & set(logged)
+    assert len(logged["losses/qf_loss"]) == 20 and len(logged["eval/episodic_return"]) == 1
+    assert -21 <= logged["eval/episodic_return"][0] <= 21  # the game's real score, not clipped returns
+    for tag, values in logged.items():
+        assert np.all(np.isfinite(values)), tag
+    saved = torch.load(tmp_path / "runs" / "smoke" / "maper_rainbow.pt", weights_only=True)
+    assert saved["args"]["replay"] == replay and saved["optimizer"]["state"][0]["step"] == 200
+    net = rainbow.MaCN(6, rainbow.Args(hidden_size=32), heads in ("both", "reward"), heads in ("both", "transition"))
+    net.load_state_dict(saved["q_network"])
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--env-id", "Pendulum-v1"], "not an Atari game"),
+    (["--env-id", "Pong-v4"], "ALE/Pong-v5 or PongNoFrameskip-v4"),
+    (["--env-id", "ALE/NoSuchGame-v5"], "unknown Atari id"),
+    (["--replay", "maper", "--model-heads", "none"], "needs at least one model head"),
+    (["--learning-starts", "3"], "must exceed --n-step"),
+    (["--td-reward", "model", "--model-heads", "transition"], "needs the reward head"),
+    (["--v-min", "5", "--v-max", "-5"], "--v-min < --v-max"),
+])
+def test_bad_input_is_refused_at_start_up(tmp_path, flags, message):
+    result = run_script("maper_rainbow.py", tmp_path, *SMOKE, *flags, check=False)
+    assert result.returncode != 0 and message in result.stderr, result.stderr[-2000:]
+    assert not (tmp_path / "runs").exists()
