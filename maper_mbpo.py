@@ -449,7 +449,8 @@ def model_step(model: Ensemble, elites, obs, actions):
     in random order and cut into equal groups, one elite each, so all elites run in one batched call."""
     n, k = len(obs), len(elites)
     order = torch.randperm(n, device=obs.device)
-    order = torch.cat([order, order[: (-n) % k]])  # pad to a multiple of k; the padding is dropped
+    pad = torch.arange((-n) % k, device=obs.device) % n  # to a multiple of k (also when n < k); dropped below
+    order = torch.cat([order, order[pad]])
     x = torch.cat([obs, actions], 1)[order].view(k, -1, obs.shape[1] + actions.shape[1])
     mean, logvar = model(x, members=elites)
     y = (mean + torch.randn_like(mean) * (0.5 * logvar).exp()).reshape(-1, mean.shape[-1])[:n]

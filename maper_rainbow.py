@@ -81,7 +81,9 @@ class Args:
     noisy_std: float = 0.1
     """initial noise scale sigma_0 of the noisy linear layers"""
     hidden_size: int = 256
-    """hidden units of the dueling heads (and of MaCN's model head)"""
+    """hidden units of the dueling heads"""
+    model_hidden_size: int = 256
+    """hidden units of MaCN's model head (reward and transition outputs)"""
 
     # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
@@ -121,9 +123,9 @@ def fail(message: str):
 
 def check_args(args: Args):
     if min(args.total_timesteps, args.buffer_size, args.batch_size, args.train_frequency, args.n_step,
-           args.target_network_frequency, args.loss_window, args.hidden_size) < 1:
+           args.target_network_frequency, args.loss_window, args.hidden_size, args.model_hidden_size) < 1:
         fail("--total-timesteps, --buffer-size, --batch-size, --train-frequency, --n-step, "
-             "--target-network-frequency, --loss-window and --hidden-size must all be positive")
+             "--target-network-frequency, --loss-window, --hidden-size and --model-hidden-size must all be positive")
     if args.buffer_size < args.n_step + HISTORY + 2:
         fail(f"--buffer-size {args.buffer_size} cannot hold one {args.n_step}-step transition and its frames")
     if args.learning_starts < args.n_step + 1:
@@ -335,7 +337,8 @@ class MaCN(nn.Module):
         self.advantage = nn.Sequential(NoisyLinear(FEATURES, h, std), nn.ReLU(),
                                        NoisyLinear(h, num_actions * args.num_atoms, std))
         outputs = int(reward_head) + FEATURES * int(transition_head)
-        self.model = nn.Sequential(nn.Linear(FEATURES + num_actions, h), nn.ReLU(), nn.Linear(h, outputs)) if outputs else None
+        mh = args.model_hidden_size
+        self.model = nn.Sequential(nn.Linear(FEATURES + num_actions, mh), nn.ReLU(), nn.Linear(mh, outputs)) if outputs else None
 
     def forward(self, obs):
         """Log-probabilities of the return distribution (B, A, atoms) and the feature phi(s) (B, 576)."""

@@ -131,6 +131,8 @@ def test_model_step_gives_each_row_one_elite_and_scatters_back():
     assert set(member.tolist()) == {1.0, 3.0}
     assert abs((member == 1).sum().item() - 500) <= 1  # equal groups
     torch.testing.assert_close(next_obs, obs + 10 * member[:, None], atol=0.05, rtol=0)  # each row its own s (std e^-5)
+    rewards, next_obs = mbpo.model_step(model, torch.tensor([0, 1, 2]), obs[:2], torch.zeros(2, 1))  # fewer rows than elites
+    assert rewards.shape == (2,) and next_obs.shape == (2, 2)
 
 
 def recorded_steps(env_id: str, steps: int, seed: int = 0):

@@ -1,0 +1,88 @@
+"""Atari 100k with maper_rainbow.py: 100,000 agent steps (400k frames) per run, one evaluation of 10
+episodes at the end, then the raw and human-normalised score of every run beside DER's published one.
+
+The runs go through benchmarks/run.py (same pool, logs and results.csv); this adds atari100k.md:
+
+  python benchmarks/atari100k.py --games RoadRunner KungFuMaster --modes maper per --seeds 1 2 \
+      --workers 2 --out benchmarks/results/atari100k
+
+Mode `per` is plain DER (original network, PER on the cross-entropy: --model-heads none --replay per);
+`maper` is DER with MaCN and MaPER. --report-only rebuilds the tables from the runs already there.
+Human-normalised score = (score - random) / (human - random).
+"""
+
+import argparse
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# DER at 100k, random and human scores: the SPR paper's analysis notebook (mila-iqia/spr,
+# analysis/100k_comparison.ipynb); random and human match google-research/rliable (../shared/ANCHORS.md)
+SCORES = {  # game: (DER, random, human)
+    "Alien": (739.9, 227.8, 7127.7), "Amidar": (188.6, 5.8, 1719.5), "Assault": (431.2, 222.4, 742.0),
+    "Asterix": (470.8, 210.0, 8503.3), "BankHeist": (51.0, 14.2, 753.1), "BattleZone": (10124.6, 2360.0, 37187.5),
+    "Boxing": (0.2, 0.1, 12.1), "Breakout": (1.9, 1.7, 30.5), "ChopperCommand": (861.8, 811.0, 7387.8),
+    "CrazyClimber": (16185.3, 10780.5, 35829.4), "DemonAttack": (508.0, 152.1, 1971.0), "Freeway": (27.9, 0.0, 29.6),
+    "Frostbite": (866.8, 65.2, 4334.7), "Gopher": (349.5, 257.6, 2412.5), "Hero": (6857.0, 1027.0, 30826.4),
+    "Jamesbond": (301.6, 29.0, 302.8), "Kangaroo": (779.3, 52.0, 3035.0), "Krull": (2851.5, 1598.0, 2665.5),
+    "KungFuMaster": (14346.1, 258.5, 22736.3), "MsPacman": (1204.1, 307.3, 6951.6), "Pong": (-19.3, -20.7, 14.6),
+    "PrivateEye": (97.8, 24.9, 69571.3), "Qbert": (1152.9, 163.9, 13455.0), "RoadRunner": (9600.0, 11.5, 7845.0),
+    "Seaquest": (354.1, 68.4, 42054.7), "UpNDown": (2877.4, 533.4, 11693.2),
+}
+
+
+def normalised(game: str, score: float) -> float:
+    _, random, human = SCORES[game]
+    return (score - random) / (human - random)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--games", nargs="+", required=True, help=f"from {sorted(SCORES)}")
+    parser.add_argument("--modes", nargs="+", default=["maper", "per"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1])
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "atari100k")
+    parser.add_argument("--extra", default="", help="more flags for every run")
+    parser.add_argument("--report-only", action="store_true")
+    args = parser.parse_args()
+    unknown = [g for g in args.games if g not in SCORES]
+    if unknown:
+        parser.error(f"no published scores for {unknown}; choose from {sorted(SCORES)}")
+
+    command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_rainbow.py",
+               "--env-ids", *[f"ALE/{g}-v5" for g in args.games], "--modes", *args.modes,
+               "--seeds", *map(str, args.seeds), "--total-timesteps", "100000", "--workers", str(args.workers),
+               "--out", str(args.out), f"--extra=--eval-episodes 10 {args.extra}"]
+    if args.report_only:
+        command.append("--report-only")
+    subprocess.run(command, check=True)
+
+    with open(args.out / "results.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["final_eval"] not in ("", "None")]
+    lines = ["| game | mode | seed | score (10 episodes) | human-normalised | DER published (HNS) |", "|---|---|---|---|---|---|"]
+    summary = ["| game | mode | runs | mean score | mean human-normalised |", "|---|---|---|---|---|"]
+    for game in args.games:
+        der = SCORES[game][0]
+        for mode in args.modes:
+            group = [r for r in rows if r["env_id"] == f"ALE/{game}-v5" and r["mode"] == mode]
+            for r in group:
+                score = float(r["final_eval"])
+                lines.append(f"| {game} | {mode} | {r['seed']} | {score:.1f} | {normalised(game, score):.3f} | "
+                             f"{der:.1f} ({normalised(game, der):.3f}) |")
+            if group:
+                scores = [float(r["final_eval"]) for r in group]
+                summary.append(f"| {game} | {mode} | {len(group)} | {np.mean(scores):.1f} | "
+                               f"{np.mean([normalised(game, s) for s in scores]):.3f} |")
+    text = "\n".join(lines) + "\n\n" + "\n".join(summary) + "\n"
+    (args.out / "atari100k.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

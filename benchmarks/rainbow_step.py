@@ -1,0 +1,93 @@
+"""Time one gradient step of maper_rainbow.py per replay mode, the modes alternating every few steps
+inside one process (as benchmarks/gradient_step.py does for SAC and TD3), so that a shared, noisy
+machine slows all of them alike. The step mirrors the training loop with the script's own functions
+(noise reset, sample, losses, Eq. (5), clipped Adam step, priority update, loss weights), at the
+paper's sizes (batch 32, n = 20, 18 actions) on a frame replay holding 50k random frames.
+
+  python benchmarks/rainbow_step.py
+  python benchmarks/rainbow_step.py --model-hidden-size 256
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import maper_rainbow as m  # noqa: E402
+from common import DynamicLossWeights  # noqa: E402
+
+MODES = {"uniform": ("uniform", "none"), "per": ("per", "none"), "maper": ("maper", "both")}
+ACTIONS = 18
+
+
+def make_agent(replay: str, heads: str, stored: int, extra: dict):
+    torch.manual_seed(0)
+    args = m.Args(replay=replay, model_heads=heads, **extra)
+    flags = dict(reward_head=heads == "both", transition_head=heads == "both")
+    net, target = m.MaCN(ACTIONS, args, **flags), m.MaCN(ACTIONS, args, **flags)
+    target.load_state_dict(net.state_dict())
+    rb = m.FrameReplay(stored + 1000, args.n_step, args.gamma, "cpu", prioritized=replay != "uniform", alpha=args.per_alpha,
+                       seed=0)
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (1000, 84, 84), dtype=np.uint8)
+    for t in range(stored):
+        end = t % 1000 == 999
+        rb.add(frames[t % 1000], int(rng.integers(ACTIONS)), float(rng.choice([0.0, 1.0], p=[0.9, 0.1])), False, end,
+               final_frame=frames[0] if end else None)
+    k = 1 + 2 * (heads == "both")
+    return dict(args=args, net=net, target=target, rb=rb, xi=torch.ones(k), weights=DynamicLossWeights(k),
+                optimizer=torch.optim.Adam(net.parameters(), lr=args.learning_rate, eps=args.adam_eps),
+                support=torch.linspace(args.v_min, args.v_max, args.num_atoms))
+
+
+def gradient_step(a: dict):
+    args, net = a["args"], a["net"]
+    net.reset_noise()
+    a["target"].reset_noise()
+    batch = a["rb"].sample(args.batch_size, 0.5)
+    errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward)
+    component_losses = (batch[5] * errors).mean(1)
+    loss = (a["xi"] * component_losses).sum()
+    a["optimizer"].zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+    a["optimizer"].step()
+    with torch.no_grad():
+        if args.replay != "uniform":
+            a["rb"].update_priorities(batch[6], m.priorities(errors, a["xi"], args.replay))
+        a["weights"].add(component_losses)
+    if a["weights"].steps == args.loss_window:
+        a["xi"] = torch.as_tensor(a["weights"].end_window(), dtype=torch.float32)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rounds", type=int, default=20, help="rounds of --steps steps per mode")
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--stored", type=int, default=50_000)
+    parser.add_argument("--model-hidden-size", type=int, default=None, help="override the script's default")
+    args = parser.parse_args()
+    extra = {} if args.model_hidden_size is None else dict(model_hidden_size=args.model_hidden_size)
+    agents = {name: make_agent(*flags, stored=args.stored, extra=extra) for name, flags in MODES.items()}
+    times = {name: [] for name in MODES}
+    for round_ in range(args.rounds + 2):  # the first two rounds warm up
+        for name, agent in agents.items():
+            start = time.perf_counter()
+            for _ in range(args.steps):
+                gradient_step(agent)
+            if round_ >= 2:
+                times[name].append((time.perf_counter() - start) / args.steps)
+    per = np.median(times["per"])
+    print(f"`python benchmarks/rainbow_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads, batch 32, model head width {agents['maper']['args'].model_hidden_size})\n")
+    print("| mode | ms per gradient step (median of rounds) | time / per |\n|---|---|---|")
+    for name, values in times.items():
+        print(f"| {name} | {np.median(values) * 1e3:.2f} | {np.median(values) / per:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
