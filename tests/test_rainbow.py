@@ -157,6 +157,15 @@ def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
     net.load_state_dict(saved["q_network"])
 
 
+def test_same_seed_gives_the_same_run(tmp_path):
+    logged = []
+    for name in ("a", "b"):
+        run_script("maper_rainbow.py", tmp_path, *SMOKE, "--total-timesteps", "160", "--run-name", name)
+        logged.append(scalars(tmp_path / "runs" / name))
+    assert logged[0]["losses/qf_loss"] == logged[1]["losses/qf_loss"]
+    assert logged[0]["eval/episodic_return"] == logged[1]["eval/episodic_return"]
+
+
 @pytest.mark.parametrize("flags,message", [
     (["--env-id", "Pendulum-v1"], "not an Atari game"),
     (["--env-id", "Pong-v4"], "ALE/Pong-v5 or PongNoFrameskip-v4"),
