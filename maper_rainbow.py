@@ -82,8 +82,8 @@ class Args:
     """initial noise scale sigma_0 of the noisy linear layers"""
     hidden_size: int = 256
     """hidden units of the dueling heads"""
-    model_hidden_size: int = 256
-    """hidden units of MaCN's model head (reward and transition outputs)"""
+    model_hidden_size: int = 64
+    """hidden units of MaCN's model head (reward and transition outputs); small, so that MaCN costs little"""
 
     # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
