@@ -7,7 +7,7 @@ import random
 import sys
 import time
 from dataclasses import asdict, dataclass
-from typing import Literal, Optional
+from typing import Literal, NamedTuple, Optional
 
 import ale_py
 import gymnasium as gym
@@ -155,10 +155,10 @@ def check_args(args: Args):
 def check_env(env_id: str):
     """Refuse anything but an Atari game on the Atari 100k protocol, before anything runs."""
     if not (env_id.startswith("ALE/") or env_id.endswith("NoFrameskip-v4")):
+        game = env_id.split("-v")[0]
         hint = "continuous-control envs are for maper_sac.py, maper_td3.py and maper_mbpo.py"
-        if env_id.endswith(("-v0", "-v4")) and env_id.split("-v")[0] in {s.split("NoFrameskip")[0] for s in gym.registry
-                                                                         if s.endswith("NoFrameskip-v4")}:
-            hint = f"use ALE/{env_id.split('-v')[0]}-v5 or {env_id.split('-v')[0]}NoFrameskip-v4 (its frame skip is random)"
+        if f"{game}NoFrameskip-v4" in gym.registry:  # e.g. Pong-v4: a random frame skip and sticky actions
+            hint = f"use ALE/{game}-v5 or {game}NoFrameskip-v4"
         fail(f"{env_id} is not an Atari game id that maper_rainbow.py takes (ALE/<Game>-v5 or <Game>NoFrameskip-v4); {hint}")
     try:
         gym.spec(env_id)
@@ -176,6 +176,16 @@ def make_env(env_id: str, render_mode: Optional[str] = None):
     env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84, terminal_on_life_loss=False,
                                           grayscale_obs=True, scale_obs=False)
     return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+class NStepBatch(NamedTuple):
+    obs: torch.Tensor  # (B, HISTORY, 84, 84) uint8
+    actions: torch.Tensor  # (B,)
+    returns: torch.Tensor  # (B,) n-step returns of clipped rewards
+    discounts: torch.Tensor  # (B,) gamma^m, 0 where the window ended in a terminal
+    next_obs: torch.Tensor  # the bootstrap states s_{t+m}
+    weights: torch.Tensor  # (B,) importance weights, Eq. (9); all 1 for uniform replay
+    slots: np.ndarray  # (B,) for update_priorities
 
 
 class FrameReplay:
@@ -262,7 +272,7 @@ class FrameReplay:
             weights = (self.tree[slots] / self.tree.min) ** -beta
         else:
             weights = np.ones(batch_size)
-        return (*self.transitions(slots), torch.as_tensor(weights, dtype=torch.float32, device=self.device), slots)
+        return NStepBatch(*self.transitions(slots), torch.as_tensor(weights, dtype=torch.float32, device=self.device), slots)
 
     def transitions(self, slots: np.ndarray):
         """States, actions, n-step returns, discounts and bootstrap states of these slots."""
@@ -385,7 +395,7 @@ def losses(q_network, target_network, batch, support, td_reward: str):
     the C51 cross-entropy (Rainbow's TD error, the Q part of Eqs. 5 and 10), delta_R^2 with
     delta_R = R_hat(s, a) - G^(n), and mean_dims((phi_hat - phi(s_{t+n}))^2) against the detached
     feature of the bootstrap state; and Q(s, a) for logging."""
-    obs, actions, returns, discounts, next_obs = batch[:5]
+    obs, actions, returns, discounts, next_obs = batch.obs, batch.actions, batch.returns, batch.discounts, batch.next_obs
     log_probs, phi = q_network(obs)
     log_probs_a = log_probs[torch.arange(len(actions)), actions]
     r_hat, phi_hat = q_network.predict(phi, actions)
@@ -529,7 +539,7 @@ if __name__ == "__main__":
             q_network.reset_noise()  # new noise for acting and learning, every replay period
             target_network.reset_noise()
             batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-            w = batch[5]
+            w = batch.weights
             errors, q_values = losses(q_network, target_network, batch, support, args.td_reward)
             component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
             loss = (xi * component_losses).sum()  # Eq. (5)
@@ -544,7 +554,7 @@ if __name__ == "__main__":
             with torch.no_grad():
                 # Algorithm 1, line 9: new priorities of the sampled transitions
                 if args.replay != "uniform":
-                    rb.update_priorities(batch[6], priorities(errors, xi, args.replay))
+                    rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
                 loss_weights.add(component_losses)
                 window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean()]), errors.mean(1)])
 

@@ -50,7 +50,7 @@ def gradient_step(a: dict):
     a["target"].reset_noise()
     batch = a["rb"].sample(args.batch_size, 0.5)
     errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward)
-    component_losses = (batch[5] * errors).mean(1)
+    component_losses = (batch.weights * errors).mean(1)
     loss = (a["xi"] * component_losses).sum()
     a["optimizer"].zero_grad()
     loss.backward()
@@ -58,7 +58,7 @@ def gradient_step(a: dict):
     a["optimizer"].step()
     with torch.no_grad():
         if args.replay != "uniform":
-            a["rb"].update_priorities(batch[6], m.priorities(errors, a["xi"], args.replay))
+            a["rb"].update_priorities(batch.slots, m.priorities(errors, a["xi"], args.replay))
         a["weights"].add(component_losses)
     if a["weights"].steps == args.loss_window:
         a["xi"] = torch.as_tensor(a["weights"].end_window(), dtype=torch.float32)
