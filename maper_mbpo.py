@@ -639,7 +639,6 @@ if __name__ == "__main__":
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
     last_eval_step = None
     progress = tqdm(total=args.total_timesteps, unit="step", mininterval=2.0, disable=None)
-    critic_updates = 0
     for global_step in range(1, args.total_timesteps + 1):
         epoch = (global_step - 1) // args.steps_per_epoch
         learning = global_step > args.learning_starts
@@ -697,7 +696,6 @@ if __name__ == "__main__":
                 q_optimizer.zero_grad()
                 qf_loss.backward()
                 q_optimizer.step()
-                critic_updates += 1
                 epoch_updates += 1
 
                 # actor and temperature, importance-weighted too (Algorithm 1, line 8)
