@@ -1,7 +1,8 @@
 """Atari 100k with maper_rainbow.py: 100,000 agent steps (400k frames) per run, one evaluation of 10
 episodes at the end, then the raw and human-normalised score of every run beside DER's published one.
 
-The runs go through benchmarks/run.py (same pool, logs and results.csv); this adds atari100k.md:
+The runs go through benchmarks/run.py (same pool, logs and results.csv); this adds atari100k.md, with
+each run's gradient steps per second and the MaPER / PER time per gradient step per game:
 
   python benchmarks/atari100k.py --games RoadRunner KungFuMaster --modes maper per --seeds 1 2 \
       --workers 2 --out benchmarks/results/atari100k
@@ -13,6 +14,7 @@ Human-normalised score = (score - random) / (human - random).
 
 import argparse
 import csv
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -65,8 +67,11 @@ def main():
 
     with open(args.out / "results.csv") as f:
         rows = [r for r in csv.DictReader(f) if r["final_eval"] not in ("", "None")]
-    lines = ["| game | mode | seed | score (10 episodes) | human-normalised | DER published (HNS) |", "|---|---|---|---|---|---|"]
-    summary = ["| game | mode | runs | mean score | mean human-normalised |", "|---|---|---|---|---|"]
+    invocation = "python benchmarks/atari100k.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    lines = [f"`{invocation}`", "", "| game | mode | seed | score (10 episodes) | human-normalised | DER published (HNS) | gradient steps/s |",
+             "|---|---|---|---|---|---|---|"]
+    summary = ["| game | mode | runs | mean score | mean human-normalised | mean gradient steps/s |", "|---|---|---|---|---|---|"]
+    speed = {}  # (game, mode): mean gradient steps per second over the runs
     for game in args.games:
         der = SCORES[game][0]
         for mode in args.modes:
@@ -74,12 +79,15 @@ def main():
             for r in group:
                 score = float(r["final_eval"])
                 lines.append(f"| {game} | {mode} | {r['seed']} | {score:.1f} | {normalised(game, score):.3f} | "
-                             f"{der:.1f} ({normalised(game, der):.3f}) |")
+                             f"{der:.1f} ({normalised(game, der):.3f}) | {float(r['gps']):.2f} |")
             if group:
                 scores = [float(r["final_eval"]) for r in group]
+                speed[game, mode] = np.mean([float(r["gps"]) for r in group])
                 summary.append(f"| {game} | {mode} | {len(group)} | {np.mean(scores):.1f} | "
-                               f"{np.mean([normalised(game, s) for s in scores]):.3f} |")
-    text = "\n".join(lines) + "\n\n" + "\n".join(summary) + "\n"
+                               f"{np.mean([normalised(game, s) for s in scores]):.3f} | {speed[game, mode]:.2f} |")
+    ratios = [f"{game}: time per gradient step, maper / per = {speed[game, 'per'] / speed[game, 'maper']:.3f}"
+              for game in args.games if (game, "maper") in speed and (game, "per") in speed]
+    text = "\n".join(lines) + "\n\n" + "\n".join(summary) + "\n" + "".join(f"\n{r}\n" for r in ratios)
     (args.out / "atari100k.md").write_text(text)
     print(text)
 

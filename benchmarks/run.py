@@ -110,9 +110,14 @@ def main():
         print(f"{run['name']}: exit {code} after {run['wall_s']:.0f} s", flush=True)
         return run
 
-    if args.report_only:
+    if args.report_only:  # wall-clock times come from the results.csv of the invocation that ran them
+        before = {}
+        if (out / "results.csv").exists():
+            with open(out / "results.csv") as f:
+                before = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in csv.DictReader(f)}
         for run in runs:
-            run["wall_s"], run["returncode"] = None, 0 if (out / "runs" / run["name"]).exists() else None
+            run["wall_s"] = before.get((run["env_id"], run["mode"], str(run["seed"]))) or None
+            run["returncode"] = 0 if (out / "runs" / run["name"]).exists() else None
     else:
         print(f"{len(runs)} runs, {args.workers} at a time, into {out}", flush=True)
         with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
