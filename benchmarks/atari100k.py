@@ -2,7 +2,8 @@
 episodes at the end, then the raw and human-normalised score of every run beside DER's published one.
 
 The runs go through benchmarks/run.py (same pool, logs and results.csv); this adds atari100k.md, with
-each run's gradient steps per second and the MaPER / PER time per gradient step per game:
+each run's gradient steps per second and the MaPER / PER time per gradient step per game, and
+training.png (the training episodes' scores):
 
   python benchmarks/atari100k.py --games RoadRunner KungFuMaster --modes maper per --seeds 1 2 \
       --workers 2 --out benchmarks/results/atari100k
@@ -90,6 +91,38 @@ def main():
     text = "\n".join(lines) + "\n\n" + "\n".join(summary) + "\n" + "".join(f"\n{r}\n" for r in ratios)
     (args.out / "atari100k.md").write_text(text)
     print(text)
+    plot_training_returns(args)
+
+
+def plot_training_returns(args):
+    """training.png: each run's training episode scores (real game score, mean of the last 10 episodes)
+    against agent steps, one panel per game."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    fig, axes = plt.subplots(1, len(args.games), figsize=(5 * len(args.games), 3.6), squeeze=False)
+    for ax, game in zip(axes[0], args.games):
+        for mode in args.modes:
+            for seed in args.seeds:
+                run_dir = args.out / "runs" / f"ALE_{game}-v5__{mode}__{seed}"
+                if not run_dir.exists():
+                    continue
+                events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+                events.Reload()
+                if "charts/episodic_return" not in events.Tags()["scalars"]:
+                    continue
+                points = events.Scalars("charts/episodic_return")
+                values = np.array([p.value for p in points])
+                smooth = np.array([values[max(0, i - 9): i + 1].mean() for i in range(len(values))])
+                ax.plot([p.step for p in points], smooth, label=f"{mode} seed {seed}")
+        ax.axhline(SCORES[game][0], color="grey", linestyle="--", label="DER published")
+        ax.set(title=game, xlabel="agent steps", ylabel="training episode score (last 10)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out / "training.png", dpi=120)
 
 
 if __name__ == "__main__":
