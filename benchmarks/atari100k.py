@@ -101,7 +101,7 @@ def plot_training_returns(args):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from run import read_scalars  # benchmarks/run.py, beside this file
 
     fig, axes = plt.subplots(1, len(args.games), figsize=(5 * len(args.games), 3.6), squeeze=False)
     for ax, game in zip(axes[0], args.games):
@@ -110,14 +110,12 @@ def plot_training_returns(args):
                 run_dir = args.out / "runs" / f"ALE_{game}-v5__{mode}__{seed}"
                 if not run_dir.exists():
                     continue
-                events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
-                events.Reload()
-                if "charts/episodic_return" not in events.Tags()["scalars"]:
+                points = read_scalars(run_dir).get("charts/episodic_return")
+                if not points:
                     continue
-                points = events.Scalars("charts/episodic_return")
-                values = np.array([p.value for p in points])
+                steps, values = np.array(points).T
                 smooth = np.array([values[max(0, i - 9): i + 1].mean() for i in range(len(values))])
-                ax.plot([p.step for p in points], smooth, label=f"{mode} seed {seed}")
+                ax.plot(steps, smooth, label=f"{mode} seed {seed}")
         ax.axhline(SCORES[game][0], color="grey", linestyle="--", label="DER published")
         ax.set(title=game, xlabel="agent steps", ylabel="training episode score (last 10)")
         ax.legend(fontsize=8)
