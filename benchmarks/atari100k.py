@@ -68,6 +68,8 @@ def main():
 
     with open(args.out / "results.csv") as f:
         rows = [r for r in csv.DictReader(f) if r["final_eval"] not in ("", "None")]
+    for r in rows:  # no gradient step logged (learning never started): nan
+        r["gps"] = float(r["gps"]) if r["gps"] not in ("", "None") else float("nan")
     invocation = "python benchmarks/atari100k.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     lines = [f"`{invocation}`", "", "| game | mode | seed | score (10 episodes) | human-normalised | DER published (HNS) | gradient steps/s |",
              "|---|---|---|---|---|---|---|"]
@@ -80,10 +82,10 @@ def main():
             for r in group:
                 score = float(r["final_eval"])
                 lines.append(f"| {game} | {mode} | {r['seed']} | {score:.1f} | {normalised(game, score):.3f} | "
-                             f"{der:.1f} ({normalised(game, der):.3f}) | {float(r['gps']):.2f} |")
+                             f"{der:.1f} ({normalised(game, der):.3f}) | {r['gps']:.2f} |")
             if group:
                 scores = [float(r["final_eval"]) for r in group]
-                speed[game, mode] = np.mean([float(r["gps"]) for r in group])
+                speed[game, mode] = np.mean([r["gps"] for r in group])
                 summary.append(f"| {game} | {mode} | {len(group)} | {np.mean(scores):.1f} | "
                                f"{np.mean([normalised(game, s) for s in scores]):.3f} | {speed[game, mode]:.2f} |")
     ratios = [f"{game}: time per gradient step, maper / per = {speed[game, 'per'] / speed[game, 'maper']:.3f}"
