@@ -19,7 +19,7 @@ import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from common import DynamicLossWeights, SumTree
+from common import DynamicLossWeights, SumTree, importance_weights
 
 gym.register_envs(ale_py)
 
@@ -100,6 +100,8 @@ class Args:
     """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 over the run"""
     per_eps: float = 1e-6
     """added to every raw priority: p = (sigma + eps)^alpha"""
+    is_weight_norm: Literal["batch", "buffer"] = "batch"
+    """importance weights, Eq. (9), divided by the batch's largest (DER's rule) or the whole buffer's"""
     dwa_temperature: float = 50.0
     """temperature T of the dynamic weight averaging"""
     loss_window: int = 64
@@ -110,6 +112,11 @@ class Args:
     """agent steps between evaluations with the noise off (0: only at the end, as Atari 100k does)"""
     eval_episodes: int = 10
     """episodes per evaluation, scored on the game's real score (0: no evaluation)"""
+    eval_epsilon: float = 0.001
+    """evaluation acts greedily in the noise-free network, but at random with this probability (DER's protocol)"""
+    eval_max_steps: int = 0
+    """agent steps after which an evaluation episode is cut and scored as it stands (0: the game's own cap of
+    108,000 frames = 27,000 steps); set e.g. 2000 to bound the evaluation of a quick run"""
 
 
 HISTORY = 4  # frames per state
@@ -148,8 +155,10 @@ def check_args(args: Args):
              "or --replay uniform|per for DER's original network")
     if args.td_reward == "model" and args.model_heads in ("none", "transition"):
         fail("--td-reward model needs the reward head: --model-heads both|reward")
-    if args.eval_frequency < 0 or args.eval_episodes < 0:
-        fail("--eval-frequency and --eval-episodes must be >= 0")
+    if args.eval_frequency < 0 or args.eval_episodes < 0 or args.eval_max_steps < 0:
+        fail("--eval-frequency, --eval-episodes and --eval-max-steps must be >= 0")
+    if not 0 <= args.eval_epsilon <= 1:
+        fail(f"--eval-epsilon must lie in [0, 1], got {args.eval_epsilon}")
 
 
 def check_env(env_id: str):
@@ -202,9 +211,9 @@ class FrameReplay:
     after it, whose states have lost a frame. Uniform replay uses the same tree with priority 1."""
 
     def __init__(self, capacity: int, n_step: int, gamma: float, device, prioritized: bool, alpha: float = 0.5,
-                 eps: float = 1e-6, seed: Optional[int] = None):
+                 eps: float = 1e-6, seed: Optional[int] = None, is_weight_norm: str = "batch"):
         self.capacity, self.n_step, self.gamma, self.device = capacity, n_step, gamma, device
-        self.prioritized, self.alpha, self.eps = prioritized, alpha, eps
+        self.prioritized, self.alpha, self.eps, self.is_weight_norm = prioritized, alpha, eps, is_weight_norm
         self.frames = torch.empty((capacity, 84, 84), dtype=torch.uint8, device=device)  # pages fill as used
         self.actions = np.zeros(capacity, np.int64)
         self.rewards = np.zeros(capacity, np.float32)
@@ -268,8 +277,8 @@ class FrameReplay:
             raise ValueError("no complete n-step transition in the replay yet")
         points = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
         slots = self.tree.find(np.minimum(points, np.nextafter(total, 0.0)))
-        if self.prioritized:
-            weights = (self.tree[slots] / self.tree.min) ** -beta
+        if self.prioritized:  # divided by the batch's or the buffer's largest weight
+            weights = importance_weights(self.tree[slots], self.tree.min, beta, self.is_weight_norm)
         else:
             weights = np.ones(batch_size)
         return NStepBatch(*self.transitions(slots), torch.as_tensor(weights, dtype=torch.float32, device=self.device), slots)
@@ -429,23 +438,33 @@ def act(q_network, stack: np.ndarray, support, device) -> int:
         return int((log_probs.exp() * support).sum(-1).argmax(1).item())
 
 
-def evaluate(q_network, env, episodes: int, seed: int, support, device) -> list:
-    """The game's real score over `episodes` episodes with the noise off (greedy in the mean
-    weights); episode i starts from reset(seed=seed + i)."""
+def evaluate(q_network, env, episodes: int, seed: int, support, device, epsilon: float = 0.001,
+             max_steps: int = 0, log=None) -> list:
+    """DER's evaluation: the game's real score over `episodes` episodes with the noise off, acting
+    greedily except for a random action with probability `epsilon`; episode i starts from
+    reset(seed=seed + i) and is cut after `max_steps` agent steps if that is > 0. Its own random
+    generator: evaluating never changes the training run. `log(line)` gets one line per episode."""
     q_network.eval()
+    rng = np.random.default_rng(seed)
+    num_actions = int(env.action_space.n)
     scores = []
     for i in range(episodes):
         frame, _ = env.reset(seed=seed + i)
         stack = np.zeros((HISTORY, 84, 84), np.uint8)
         stack[-1] = frame
-        done, total = False, 0.0
+        done, total, steps, t0 = False, 0.0, 0, time.time()
         while not done:
-            frame, reward, terminated, truncated, _ = env.step(act(q_network, stack, support, device))
+            action = int(rng.integers(num_actions)) if rng.random() < epsilon else act(q_network, stack, support, device)
+            frame, reward, terminated, truncated, _ = env.step(action)
             stack = np.roll(stack, -1, 0)
             stack[-1] = frame
-            total += float(reward)
-            done = terminated or truncated
+            total, steps = total + float(reward), steps + 1
+            done = terminated or truncated or steps == max_steps
         scores.append(total)
+        if log is not None:
+            log(f"evaluation episode {i + 1}/{episodes}: score {total:.0f}, {steps} steps"
+                + (" (cut at --eval-max-steps)" if steps == max_steps and not (terminated or truncated) else "")
+                + f", {time.time() - t0:.0f} s")
     q_network.train()
     return scores
 
@@ -492,14 +511,15 @@ if __name__ == "__main__":
     support = torch.linspace(args.v_min, args.v_max, args.num_atoms, device=device)
 
     rb = FrameReplay(args.buffer_size, args.n_step, args.gamma, device, prioritized=args.replay != "uniform",
-                     alpha=args.per_alpha, eps=args.per_eps, seed=args.seed)
+                     alpha=args.per_alpha, eps=args.per_eps, seed=args.seed, is_weight_norm=args.is_weight_norm)
     components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
-    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate"]
+    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/is_weight_mean", "charts/clip_fraction"]
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
     window_stats = torch.zeros(len(stats_names), device=device)
+    trunk = list(q_network.features.parameters())  # the CNN, shared by the C51 heads and the model head
 
     start_time, learning_start_time = time.time(), None
     frame, info = env.reset(seed=args.seed)
@@ -543,9 +563,14 @@ if __name__ == "__main__":
             errors, q_values = losses(q_network, target_network, batch, support, args.td_reward)
             component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
             loss = (xi * component_losses).sum()  # Eq. (5)
+            if updates % args.loss_window == 0:  # once per window: each xi_k * L_k's gradient norm on the CNN
+                for c, weighted in zip(components, xi * component_losses):
+                    grads = torch.autograd.grad(weighted, trunk, retain_graph=True)
+                    writer.add_scalar(f"losses/grad_norm_{c}", torch.linalg.vector_norm(torch.stack(
+                        [torch.linalg.vector_norm(g) for g in grads])).item(), global_step)
             optimizer.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+            grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
             optimizer.step()
             updates += 1
             if updates % args.target_network_frequency == 0:
@@ -556,7 +581,9 @@ if __name__ == "__main__":
                 if args.replay != "uniform":
                     rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
                 loss_weights.add(component_losses)
-                window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean()]), errors.mean(1)])
+                clipped = (grad_norm > args.max_grad_norm).float()
+                window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean(), w.mean(), clipped]),
+                                           errors.mean(1)])
 
             if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                 xi_values = loss_weights.end_window()
@@ -576,14 +603,16 @@ if __name__ == "__main__":
             train_seconds += time.time() - t0
 
         if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-            scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device)
+            scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
+                              args.eval_epsilon, args.eval_max_steps, progress.write)
             writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
             next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
         progress.update(1)
     progress.close()
 
     if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:
-        scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device)  # the final policy
+        scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,  # the final policy
+                          args.eval_epsilon, args.eval_max_steps, lambda line: print(line, file=sys.stderr, flush=True))
         writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
         print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
     if args.save_model:

@@ -15,6 +15,7 @@ Human-normalised score = (score - random) / (human - random).
 
 import argparse
 import csv
+import json
 import shlex
 import subprocess
 import sys
@@ -103,16 +104,15 @@ def plot_training_returns(args):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from run import read_scalars  # benchmarks/run.py, beside this file
 
     fig, axes = plt.subplots(1, len(args.games), figsize=(5 * len(args.games), 3.6), squeeze=False)
     for ax, game in zip(axes[0], args.games):
         for mode in args.modes:
             for seed in args.seeds:
-                run_dir = args.out / "runs" / f"ALE_{game}-v5__{mode}__{seed}"
-                if not run_dir.exists():
+                record = args.out / "records" / f"ALE_{game}-v5__{mode}__{seed}.json"  # written by run.py
+                if not record.exists():
                     continue
-                points = read_scalars(run_dir).get("charts/episodic_return")
+                points = json.loads(record.read_text())["train_returns"]
                 if not points:
                     continue
                 steps, values = np.array(points).T

@@ -2,11 +2,16 @@
 
 Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
 each run's TensorBoard scalars, and writes to --out:
+  records/{run}.json  written the moment a run ends: its command, exit code, wall-clock time, git
+                commit, and what the tables need (evaluations, training returns, speeds); small, meant
+                to be committed. A run with a record of exit code 0 is skipped when the same command is
+                issued again, so a sweep can span several sessions; a run that died is started afresh.
   results.csv   one row per run: final evaluation return, env steps and gradient steps per second
                 after learning starts, wall-clock seconds (and
                 the first step at which the evaluation return reached --threshold)
   results.md    mean ± std over seeds per env and mode (and time per step relative to --ratio-to)
   curves.png    eval/episodic_return against env steps, mean with the seed spread shaded
+The three results files are rewritten each time a run ends.
 
 Runs are queued seed by seed with the modes innermost, so with --workers 1 the variants are
 interleaved in time, as speed comparisons need. `launch` is the only function that starts a run:
@@ -20,10 +25,13 @@ Example (the README's learning check):
 
 import argparse
 import csv
+import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -59,6 +67,22 @@ def read_scalars(run_dir: Path) -> dict:
     return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
 
 
+def git_commit() -> str:
+    """The commit the scripts ran from, with "+dirty" when the work tree had uncommitted changes."""
+    def git(*a):
+        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    commit = git("rev-parse", "HEAD") or "unknown"
+    return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def summarise(run_dir: Path) -> dict:
+    """What the results tables need from one run's TensorBoard scalars."""
+    scalars = read_scalars(run_dir) if run_dir.exists() else {}
+    last = lambda key: scalars[key][-1][1] if scalars.get(key) else None  # noqa: E731
+    return dict(curve=scalars.get("eval/episodic_return", []), train_returns=scalars.get("charts/episodic_return", []),
+                sps=last("charts/SPS"), gps=last("charts/gradient_steps_per_second"))
+
+
 def mean_std(values) -> str:
     values = [v for v in values if v is not None and np.isfinite(v)]
     if not values:
@@ -92,6 +116,7 @@ def main():
 
     out = args.out.resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
+    (out / "records").mkdir(exist_ok=True)
     runs = []  # seeds outer, modes inner: interleaved in time
     for env_id in args.env_ids:
         for seed in args.seeds:
@@ -102,34 +127,50 @@ def main():
                            *shlex.split(MODES[mode]), *shlex.split(args.extra)]
                 runs.append(dict(env_id=env_id, mode=mode, seed=seed, name=name, command=command))
 
+    # a run's record: the results of a finished run (from an earlier invocation too)
+    def load_record(run):
+        path = out / "records" / f"{run['name']}.json"
+        if path.exists():
+            run.update({k: v for k, v in json.loads(path.read_text()).items() if k != "command"})
+        elif (out / "runs" / run["name"]).exists():  # folders from before records were written
+            run.update(summarise(out / "runs" / run["name"]), returncode=0, wall_s=None)
+        return run.get("returncode") == 0
+
+    lock = threading.Lock()
+
     def run_one(run):
         start = time.time()
+        shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
         threads = max(1, (os.cpu_count() or 1) // args.workers)  # no oversubscribed cores
         code = launch(run["command"], out, out / "logs" / f"{run['name']}.log", threads)
-        run["wall_s"], run["returncode"] = time.time() - start, code
+        run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
+        record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], command=shlex.join(run["command"]),
+                      commit=commit, start=time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(start)),
+                      **{k: run[k] for k in ("returncode", "wall_s", "sps", "gps", "curve", "train_returns")})
+        path = out / "records" / f"{run['name']}.json"
+        path.with_suffix(".tmp").write_text(json.dumps(record))
+        path.with_suffix(".tmp").replace(path)  # a record is whole or absent
         print(f"{run['name']}: exit {code} after {run['wall_s']:.0f} s", flush=True)
+        with lock:
+            report(args, out, runs)
         return run
 
-    if args.report_only:  # wall-clock times come from the results.csv of the invocation that ran them
-        before = {}
-        if (out / "results.csv").exists():
-            with open(out / "results.csv") as f:
-                before = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in csv.DictReader(f)}
-        for run in runs:
-            run["wall_s"] = before.get((run["env_id"], run["mode"], str(run["seed"]))) or None
-            run["returncode"] = 0 if (out / "runs" / run["name"]).exists() else None
-    else:
-        print(f"{len(runs)} runs, {args.workers} at a time, into {out}", flush=True)
+    done = [run for run in runs if load_record(run)]
+    if not args.report_only:
+        todo = [run for run in runs if run not in done]
+        commit = git_commit()
+        print(f"{len(runs)} runs, {len(done)} already done, {len(todo)} to run, {args.workers} at a time, into {out}",
+              flush=True)
         with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
-            runs = list(pool.map(run_one, runs))
+            list(pool.map(run_one, todo))
+    report(args, out, runs)
 
+
+def report(args, out: Path, runs: list):
+    """results.csv, results.md and curves.png from the runs that have results so far."""
+    runs = [run for run in runs if "returncode" in run]
     for run in runs:
-        scalars = read_scalars(out / "runs" / run["name"]) if (out / "runs" / run["name"]).exists() else {}
-        run["curve"] = scalars.get("eval/episodic_return", [])
         run["final_eval"] = run["curve"][-1][1] if run["curve"] else None
-        run["sps"] = scalars["charts/SPS"][-1][1] if "charts/SPS" in scalars else None
-        gps = scalars.get("charts/gradient_steps_per_second")
-        run["gps"] = gps[-1][1] if gps else None
         reached = [step for step, value in run["curve"] if args.threshold is not None and value >= args.threshold]
         run["steps_to_threshold"] = reached[0] if reached else None
 

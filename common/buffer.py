@@ -13,6 +13,22 @@ import torch
 
 from common.sum_tree import SumTree
 
+IS_WEIGHT_NORMS = ("buffer", "batch")
+
+
+def importance_weights(priorities: np.ndarray, min_priority: float, beta: float, norm: str) -> np.ndarray:
+    """Eq. (9): w_i = (N P(i))^-beta / max_j (N P(j))^-beta, for sampled priorities p_i.
+
+    N P(i) is proportional to p_i, so w_i = (p_i / p_min)^-beta with p_min the smallest priority over
+    which the maximum is taken: `buffer`, the whole buffer (Schaul et al. 2016; the paper's SAC/TD3
+    code), given as `min_priority`; `batch`, the sampled batch itself (DER's code, Kaixhin's Rainbow and
+    the paper's Rainbow code). Either way every weight is in (0, 1]: weights only scale updates down."""
+    if norm == "buffer":
+        return (priorities / min_priority) ** -beta
+    if norm == "batch":
+        return (priorities / priorities.min()) ** -beta
+    raise ValueError(f"unknown importance-weight normalisation {norm!r}; choose from {IS_WEIGHT_NORMS}")
+
 
 class Batch(NamedTuple):
     obs: torch.Tensor
@@ -35,11 +51,15 @@ class ReplayBuffer:
         alpha: float = 0.7,
         eps: float = 1e-6,
         seed: int | None = None,
+        is_weight_norm: str = "buffer",
     ):
         if capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
         if alpha < 0 or eps <= 0:
             raise ValueError(f"need alpha >= 0 and eps > 0, got alpha={alpha}, eps={eps}")
+        if is_weight_norm not in IS_WEIGHT_NORMS:
+            raise ValueError(f"is_weight_norm must be one of {IS_WEIGHT_NORMS}, got {is_weight_norm!r}")
+        self.is_weight_norm = is_weight_norm
         self.capacity, self.device, self.prioritized = capacity, device, prioritized
         self.alpha, self.eps = alpha, eps
         f32 = dict(dtype=torch.float32, device=device)
@@ -90,9 +110,8 @@ class ReplayBuffer:
             total = self.tree.total
             points = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
             indices = self.tree.find(np.minimum(points, np.nextafter(total, 0.0)))
-            # Eq. (9): w_i = (N P(i))^-beta / max_j (N P(j))^-beta; the max is at the smallest
-            # priority, so w_i = (p_i / p_min)^-beta and weights only ever scale updates down
-            weights = (self.tree[indices] / self.tree.min) ** -beta
+            # Eq. (9), normalised by the buffer-wide or the batch's largest weight
+            weights = importance_weights(self.tree[indices], self.tree.min, beta, self.is_weight_norm)
             weights = torch.as_tensor(weights, dtype=torch.float32).to(self.device)
         else:
             indices = self.rng.integers(0, self.size, size=batch_size)
