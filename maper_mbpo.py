@@ -122,6 +122,8 @@ class Args:
     """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 (default 1.0; Humanoid 0.4)"""
     per_eps: float = 1e-6
     """added to every raw priority: p = (sigma + eps)^alpha"""
+    is_weight_norm: Literal["buffer", "batch"] = "buffer"
+    """importance weights, Eq. (9), divided by the whole buffer's largest (Schaul et al.) or the batch's"""
     dwa_temperature: float = 50.0
     """temperature T of the dynamic weight averaging"""
     loss_window: int = 64
@@ -482,7 +484,7 @@ def resized(pool: ReplayBuffer, capacity: int) -> ReplayBuffer:
     """A model pool of a new capacity holding the newest transitions of `pool` and their priorities
     (the rollout horizon changed, and with it the room that --model-retain-epochs epochs need)."""
     new = ReplayBuffer(capacity, pool.obs.shape[1:], pool.actions.shape[1:], pool.device, pool.prioritized,
-                       pool.alpha, pool.eps)
+                       pool.alpha, pool.eps, is_weight_norm=pool.is_weight_norm)
     new.rng = pool.rng
     keep = min(len(pool), capacity)
     slots = (pool.pos - keep + np.arange(keep)) % pool.capacity  # oldest kept first
@@ -618,7 +620,8 @@ if __name__ == "__main__":
     elites = torch.arange(args.num_elites, device=device)
 
     # both pools are prioritised with the same scheme, each in its own sum tree (Appendix B)
-    prioritized = dict(prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps)
+    prioritized = dict(prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps,
+                       is_weight_norm=args.is_weight_norm)
     rb = ReplayBuffer(args.buffer_size, obs_shape, action_shape, device, seed=args.seed, **prioritized)
     h = horizon(args.rollout_schedule, 0)
     pool = ReplayBuffer(model_pool_capacity(args, h), obs_shape, action_shape, device, seed=args.seed + 1, **prioritized)
@@ -630,6 +633,7 @@ if __name__ == "__main__":
     # logged as means over each update window: summed on the device, read once per window
     stats_names = ["losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "charts/q_estimate"]
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
     window_stats = torch.zeros(len(stats_names), device=device)
     seconds = dict(model_training=0.0, rollouts=0.0, sac_updates=0.0)  # per epoch, logged under time/
     epoch_updates = 0
@@ -732,7 +736,7 @@ if __name__ == "__main__":
                     loss_weights.add(component_losses)
                     window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
                         torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
-                        squared.mean((1, 2))])
+                        squared.mean((1, 2)), w.mean()[None]])[: len(stats_names)]
 
                 if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                     xi_values = loss_weights.end_window()

@@ -326,18 +326,25 @@ class NoisyLinear(nn.Module):
         self.bias_sigma = nn.Parameter(torch.full((out_features,), std_init * bound))
         self.register_buffer("eps_in", torch.zeros(in_features))
         self.register_buffer("eps_out", torch.zeros(out_features))
+        self.register_buffer("eps_weight", torch.zeros(out_features, in_features))  # outer(eps_out, eps_in)
         self.reset_noise()
 
     def reset_noise(self):
         f = lambda x: x.sign() * x.abs().sqrt()  # noqa: E731
         self.eps_in.copy_(f(torch.randn_like(self.eps_in)))
         self.eps_out.copy_(f(torch.randn_like(self.eps_out)))
+        torch.outer(self.eps_out, self.eps_in, out=self.eps_weight)  # once per noise draw, not per forward
 
     def forward(self, x):
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        weight = self.weight_mu + self.weight_sigma * torch.outer(self.eps_out, self.eps_in)
+        weight = self.weight_mu + self.weight_sigma * self.eps_weight
         return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
+
+
+def scale(obs: torch.Tensor) -> torch.Tensor:
+    """uint8 frames to floats in [0, 1], the network's input."""
+    return obs.float().div_(255.0)
 
 
 class MaCN(nn.Module):
@@ -360,8 +367,9 @@ class MaCN(nn.Module):
         self.model = nn.Sequential(nn.Linear(FEATURES + num_actions, mh), nn.ReLU(), nn.Linear(mh, outputs)) if outputs else None
 
     def forward(self, obs):
-        """Log-probabilities of the return distribution (B, A, atoms) and the feature phi(s) (B, 576)."""
-        phi = self.features(obs.float() / 255.0)
+        """Log-probabilities of the return distribution (B, A, atoms) and the feature phi(s) (B, 576).
+        obs: uint8 frames (B, HISTORY, 84, 84), or the same already scaled by `scale`."""
+        phi = self.features(obs if obs.is_floating_point() else scale(obs))
         value = self.value(phi).view(-1, 1, self.num_atoms)
         advantage = self.advantage(phi).view(-1, self.num_actions, self.num_atoms)
         return (value + advantage - advantage.mean(1, keepdim=True)).log_softmax(-1), phi
@@ -381,11 +389,12 @@ class MaCN(nn.Module):
                 module.reset_noise()
 
 
-def project_distribution(returns, discounts, next_probs, support):
-    """C51's projection (Bellemare et al. 2017) of G + discount * Z, Z ~ next_probs on `support`, back
-    onto `support`: each atom's mass is split between the two nearest atoms (all of it on one when
-    it lands exactly), after clamping to [v_min, v_max]. returns, discounts (B,); next_probs (B, N)."""
-    v_min, v_max, n = support[0].item(), support[-1].item(), len(support)
+def project_distribution(returns, discounts, next_probs, support, v_min: float, v_max: float):
+    """C51's projection (Bellemare et al. 2017) of G + discount * Z, Z ~ next_probs on `support` (the
+    atoms from v_min to v_max, as floats: no read-back from the device), back onto `support`: each
+    atom's mass is split between the two nearest atoms (all of it on one when it lands exactly), after
+    clamping to [v_min, v_max]. returns, discounts (B,); next_probs (B, N)."""
+    n = len(support)
     delta = (v_max - v_min) / (n - 1)
     tz = (returns[:, None] + discounts[:, None] * support[None]).clamp(v_min, v_max)
     b = (tz - v_min) / delta
@@ -399,22 +408,24 @@ def project_distribution(returns, discounts, next_probs, support):
     return m
 
 
-def losses(q_network, target_network, batch, support, td_reward: str):
+def losses(q_network, target_network, batch, support, td_reward: str, v_min: float, v_max: float):
     """Per-sample errors on a batch: the components that are on, stacked (K, B) in the order Q, R, T:
     the C51 cross-entropy (Rainbow's TD error, the Q part of Eqs. 5 and 10), delta_R^2 with
     delta_R = R_hat(s, a) - G^(n), and mean_dims((phi_hat - phi(s_{t+n}))^2) against the detached
     feature of the bootstrap state; and Q(s, a) for logging."""
-    obs, actions, returns, discounts, next_obs = batch.obs, batch.actions, batch.returns, batch.discounts, batch.next_obs
+    obs, actions, returns, discounts = batch.obs, batch.actions, batch.returns, batch.discounts
     log_probs, phi = q_network(obs)
-    log_probs_a = log_probs[torch.arange(len(actions)), actions]
+    rows = torch.arange(len(actions), device=actions.device)
+    log_probs_a = log_probs[rows, actions]
     r_hat, phi_hat = q_network.predict(phi, actions)
     with torch.no_grad():
+        next_obs = scale(batch.next_obs)  # once, for both networks
         next_log_probs, next_phi = q_network(next_obs)
         next_actions = (next_log_probs.exp() * support).sum(-1).argmax(1)  # double Q: the online net picks
         target_log_probs, _ = target_network(next_obs)
-        next_probs = target_log_probs[torch.arange(len(actions)), next_actions].exp()
+        next_probs = target_log_probs[rows, next_actions].exp()
         g = r_hat if td_reward == "model" else returns  # the paper keeps the real n-step return
-        m = project_distribution(g, discounts, next_probs, support)
+        m = project_distribution(g, discounts, next_probs, support, v_min, v_max)
         q_values = (log_probs_a.exp() * support).sum(-1)
     errors = [-(m * log_probs_a).sum(-1)]
     if r_hat is not None:
@@ -430,6 +441,11 @@ def priorities(errors, xi, replay: str):
     if replay == "per":
         return errors[0]
     return (xi[:, None] * errors).sum(0)
+
+
+def make_optimizer(q_network, args: Args):
+    """DER's Adam; fused (one kernel over all parameters, the same update) where torch has it, on CPU and CUDA."""
+    return torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps, fused=True)
 
 
 def act(q_network, stack: np.ndarray, support, device) -> int:
@@ -507,7 +523,7 @@ if __name__ == "__main__":
     q_network = MaCN(num_actions, args, **heads).to(device)
     target_network = MaCN(num_actions, args, **heads).to(device)
     target_network.load_state_dict(q_network.state_dict())
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    optimizer = make_optimizer(q_network, args)
     support = torch.linspace(args.v_min, args.v_max, args.num_atoms, device=device)
 
     rb = FrameReplay(args.buffer_size, args.n_step, args.gamma, device, prioritized=args.replay != "uniform",
@@ -516,8 +532,9 @@ if __name__ == "__main__":
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
-    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/is_weight_mean", "charts/clip_fraction"]
+    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/clip_fraction"]
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
     window_stats = torch.zeros(len(stats_names), device=device)
     trunk = list(q_network.features.parameters())  # the CNN, shared by the C51 heads and the model head
 
@@ -560,7 +577,7 @@ if __name__ == "__main__":
             target_network.reset_noise()
             batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
             w = batch.weights
-            errors, q_values = losses(q_network, target_network, batch, support, args.td_reward)
+            errors, q_values = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
             component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
             loss = (xi * component_losses).sum()  # Eq. (5)
             if updates % args.loss_window == 0:  # once per window: each xi_k * L_k's gradient norm on the CNN
@@ -582,8 +599,8 @@ if __name__ == "__main__":
                     rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
                 loss_weights.add(component_losses)
                 clipped = (grad_norm > args.max_grad_norm).float()
-                window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean(), w.mean(), clipped]),
-                                           errors.mean(1)])
+                window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean(), clipped]),
+                                           errors.mean(1), w.mean()[None]])[: len(stats_names)]
 
             if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                 xi_values = loss_weights.end_window()

@@ -92,6 +92,8 @@ class Args:
     """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 over the run"""
     per_eps: float = 1e-6
     """added to every raw priority: p = (sigma + eps)^alpha"""
+    is_weight_norm: Literal["buffer", "batch"] = "buffer"
+    """importance weights, Eq. (9), divided by the whole buffer's largest (Schaul et al.) or the batch's"""
     dwa_temperature: float = 50.0
     """temperature T of the dynamic weight averaging"""
     loss_window: int = 64
@@ -334,13 +336,15 @@ if __name__ == "__main__":
     target_params = [*actor_target.parameters(), *qf1_target.parameters(), *qf2_target.parameters()]
 
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
-                      prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps, seed=args.seed)
+                      prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps, seed=args.seed,
+                      is_weight_norm=args.is_weight_norm)
     components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
     stats_names = ["losses/qf_loss", "losses/actor_loss", "charts/q_estimate"]
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
     window_stats = torch.zeros(len(stats_names), device=device)
 
     start_time, learning_start_time, learning_start_step = time.time(), None, 0
@@ -411,7 +415,7 @@ if __name__ == "__main__":
                     loss_weights.add(component_losses)
                     window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
                         torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),
-                        squared.mean((1, 2))])
+                        squared.mean((1, 2)), w.mean()[None]])[: len(stats_names)]
 
                 if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                     xi_values = loss_weights.end_window()

@@ -6,9 +6,14 @@ paper's sizes (batch 32, n = 20, 18 actions) on a frame replay holding 50k rando
 
   python benchmarks/rainbow_step.py
   python benchmarks/rainbow_step.py --model-hidden-size 256
+
+--baseline DIR also times the maper_rainbow.py of another checkout (e.g. `git worktree add /tmp/base
+572e0f3`), interleaved with this one, mode by mode, and reports this step's time over the baseline's.
 """
 
 import argparse
+import importlib.util
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -24,7 +29,15 @@ MODES = {"uniform": ("uniform", "none"), "per": ("per", "none"), "maper": ("mape
 ACTIONS = 18
 
 
-def make_agent(replay: str, heads: str, stored: int, extra: dict):
+def load_script(path: Path):
+    """maper_rainbow.py of another checkout, as a module of its own (it imports this checkout's common/)."""
+    spec = importlib.util.spec_from_file_location(f"maper_rainbow_{abs(hash(str(path)))}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def make_agent(m, replay: str, heads: str, stored: int, extra: dict):
     torch.manual_seed(0)
     args = m.Args(replay=replay, model_heads=heads, **extra)
     flags = dict(reward_head=heads == "both", transition_head=heads == "both")
@@ -39,17 +52,19 @@ def make_agent(replay: str, heads: str, stored: int, extra: dict):
         rb.add(frames[t % 1000], int(rng.integers(ACTIONS)), float(rng.choice([0.0, 1.0], p=[0.9, 0.1])), False, end,
                final_frame=frames[0] if end else None)
     k = 1 + 2 * (heads == "both")
-    return dict(args=args, net=net, target=target, rb=rb, xi=torch.ones(k), weights=DynamicLossWeights(k),
-                optimizer=torch.optim.Adam(net.parameters(), lr=args.learning_rate, eps=args.adam_eps),
-                support=torch.linspace(args.v_min, args.v_max, args.num_atoms))
+    optimizer = (m.make_optimizer(net, args) if hasattr(m, "make_optimizer")  # older scripts: plain Adam
+                 else torch.optim.Adam(net.parameters(), lr=args.learning_rate, eps=args.adam_eps))
+    return dict(m=m, args=args, net=net, target=target, rb=rb, xi=torch.ones(k), weights=DynamicLossWeights(k),
+                optimizer=optimizer, support=torch.linspace(args.v_min, args.v_max, args.num_atoms))
 
 
 def gradient_step(a: dict):
-    args, net = a["args"], a["net"]
+    m, args, net = a["m"], a["args"], a["net"]
     net.reset_noise()
     a["target"].reset_noise()
     batch = a["rb"].sample(args.batch_size, 0.5)
-    errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward)
+    bounds = (args.v_min, args.v_max) if "v_min" in inspect.signature(m.losses).parameters else ()
+    errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward, *bounds)
     component_losses = (batch.weights * errors).mean(1)
     loss = (a["xi"] * component_losses).sum()
     a["optimizer"].zero_grad()
@@ -70,10 +85,15 @@ def main():
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--stored", type=int, default=50_000)
     parser.add_argument("--model-hidden-size", type=int, default=None, help="override the script's default")
+    parser.add_argument("--baseline", type=Path, default=None, help="a checkout whose maper_rainbow.py to time alongside")
     args = parser.parse_args()
     extra = {} if args.model_hidden_size is None else dict(model_hidden_size=args.model_hidden_size)
-    agents = {name: make_agent(*flags, stored=args.stored, extra=extra) for name, flags in MODES.items()}
-    times = {name: [] for name in MODES}
+    scripts = {"": m}
+    if args.baseline is not None:
+        scripts["baseline "] = load_script(args.baseline.resolve() / "maper_rainbow.py")
+    agents = {prefix + name: make_agent(module, *flags, stored=args.stored, extra=extra)
+              for name, flags in MODES.items() for prefix, module in scripts.items()}
+    times = {name: [] for name in agents}
     for round_ in range(args.rounds + 2):  # the first two rounds warm up
         for name, agent in agents.items():
             start = time.perf_counter()
@@ -81,12 +101,16 @@ def main():
                 gradient_step(agent)
             if round_ >= 2:
                 times[name].append((time.perf_counter() - start) / args.steps)
-    per = np.median(times["per"])
     print(f"`python benchmarks/rainbow_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, batch 32, model head width {agents['maper']['args'].model_hidden_size})\n")
-    print("| mode | ms per gradient step (median of rounds) | time / per |\n|---|---|---|")
+    print("| mode | ms per gradient step (median of rounds) | time / per |" + (" time / baseline |" if args.baseline else "")
+          + "\n|---|---|---|" + ("---|" if args.baseline else ""))
     for name, values in times.items():
-        print(f"| {name} | {np.median(values) * 1e3:.2f} | {np.median(values) / per:.3f} |")
+        prefix = "baseline " if name.startswith("baseline ") else ""
+        row = f"| {name} | {np.median(values) * 1e3:.2f} | {np.median(values) / np.median(times[prefix + 'per']):.3f} |"
+        if args.baseline:
+            row += f" {np.median(values) / np.median(times['baseline ' + name.removeprefix('baseline ')]):.3f} |"
+        print(row)
 
 
 if __name__ == "__main__":

@@ -33,11 +33,12 @@ def scalars(run_dir) -> dict:
     return {tag: [e.value for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
 
 
-def expected_keys(common: set, heads: str) -> tuple:
-    """The keys a run with these model heads must log, and those it must not."""
+def expected_keys(common: set, heads: str, replay: str) -> tuple:
+    """The keys a run with these model heads and this replay must log, and those it must not."""
     wanted, unwanted = set(common), set()
     for head, keys in HEAD_KEYS.items():
         (wanted if heads in ("both", head) else unwanted).update(keys)
+    (wanted if replay != "uniform" else unwanted).add("charts/is_weight_mean")  # prioritised modes only
     return wanted, unwanted
 
 

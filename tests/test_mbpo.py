@@ -32,7 +32,7 @@ def test_smoke_every_replay_mode_trains_model_and_sac(tmp_path, replay, heads):
     run_script("maper_mbpo.py", tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke",
                "--save-model")
     logged = scalars(tmp_path / "runs" / "smoke")
-    wanted, unwanted = expected_keys(KEYS, heads)
+    wanted, unwanted = expected_keys(KEYS, heads, replay)
     assert wanted <= set(logged), wanted - set(logged)
     assert not unwanted & set(logged)
     assert len(logged["losses/qf_loss"]) == 80 and len(logged["eval/episodic_return"]) == 2

@@ -2,9 +2,13 @@
 ends inside the window, a lost life, wrap-around), its memory per transition, the C51 projection by
 hand, MaCN's action-conditioned heads, smoke runs in every replay mode, bad input."""
 
+import random
+
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 import maper_rainbow as rainbow
 from helpers import expected_keys, run_script, scalars
@@ -101,7 +105,7 @@ def test_c51_projection_by_hand():
     support = torch.tensor([-1.0, 0.0, 1.0])
     probs = torch.tensor([[0.2, 0.3, 0.5], [0.2, 0.3, 0.5], [0.2, 0.3, 0.5]])
     returns, discounts = torch.tensor([0.5, 0.0, 0.9]), torch.tensor([0.5, 0.0, 1.0])
-    m = rainbow.project_distribution(returns, discounts, probs, support)
+    m = rainbow.project_distribution(returns, discounts, probs, support, float(support[0]), float(support[-1]))
     # row 0: atoms land on 0, 0.5, 1: 0.2 on atom 1; 0.3 split 0.15/0.15 between atoms 1 and 2; 0.5 on atom 2
     # row 1: no bootstrap, G = 0 exactly: all mass on atom 1
     # row 2: 0.9 + z = -0.1, 0.9, 1.9 -> clamped 1.0: 0.2 as 0.1/0.9 on atoms 0/1, 0.3 as 0.1/0.9 on 1/2, 0.5 on 2
@@ -134,7 +138,8 @@ SMOKE = ["--env-id", "ALE/Pong-v5", "--total-timesteps", "300", "--learning-star
          "--buffer-size", "1000", "--batch-size", "8", "--hidden-size", "32", "--loss-window", "10",
          "--eval-episodes", "1", "--no-cuda"]
 KEYS = {"charts/SPS", "charts/gradient_steps_per_second", "losses/qf_loss", "losses/c51_loss", "losses/td_error",
-        "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return"}
+        "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return", "charts/clip_fraction",
+        "losses/grad_norm_q"}
 MODES = [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("maper", "both"), ("maper", "reward"),
          ("maper", "transition")]
 
@@ -144,10 +149,14 @@ def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
     run_script("maper_rainbow.py", tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke",
                "--save-model")
     logged = scalars(tmp_path / "runs" / "smoke")
-    wanted, unwanted = expected_keys(KEYS, heads)
+    wanted, unwanted = expected_keys(KEYS, heads, replay)
+    wanted |= {f"losses/grad_norm_{c}" for c, head in (("r", "reward"), ("t", "transition")) if heads in ("both", head)}
     assert wanted <= set(logged), wanted - set(logged)
     assert not unwanted & set(logged)
     assert len(logged["losses/qf_loss"]) == 20 and len(logged["eval/episodic_return"]) == 1
+    assert len(logged["losses/grad_norm_q"]) == 20 and min(logged["losses/grad_norm_q"]) > 0
+    if replay != "uniform":  # DER's rule: each batch's largest weight is 1
+        assert all(0 < w <= 1 for w in logged["charts/is_weight_mean"]) and max(logged["charts/is_weight_mean"]) < 1
     assert -21 <= logged["eval/episodic_return"][0] <= 21  # the game's real score, not clipped returns
     for tag, values in logged.items():
         assert np.all(np.isfinite(values)), tag
@@ -155,6 +164,14 @@ def test_smoke_every_replay_mode_logs_finite_values(tmp_path, replay, heads):
     assert saved["args"]["replay"] == replay and saved["optimizer"]["state"][0]["step"] == 200
     net = rainbow.MaCN(6, rainbow.Args(hidden_size=32), heads in ("both", "reward"), heads in ("both", "transition"))
     net.load_state_dict(saved["q_network"])
+
+
+def test_clip_fraction_counts_the_clipped_steps(tmp_path):
+    # every gradient's norm exceeds 1e-8: the clip fires on every step; with the buffer-wide rule, too
+    run_script("maper_rainbow.py", tmp_path, *SMOKE, "--replay", "per", "--model-heads", "none", "--run-name", "clip",
+               "--max-grad-norm", "1e-8", "--is-weight-norm", "buffer", "--eval-episodes", "0")
+    logged = scalars(tmp_path / "runs" / "clip")
+    assert logged["charts/clip_fraction"] == [1.0] * 20
 
 
 def test_same_seed_gives_the_same_run(tmp_path):
@@ -179,3 +196,152 @@ def test_bad_input_is_refused_at_start_up(tmp_path, flags, message):
     result = run_script("maper_rainbow.py", tmp_path, *SMOKE, *flags, check=False)
     assert result.returncode != 0 and message in result.stderr, result.stderr[-2000:]
     assert not (tmp_path / "runs").exists()
+
+
+def filled_replay(capacity=200, steps=150, prioritized=True, is_weight_norm="batch", seed=0):
+    rng = np.random.default_rng(seed)
+    rb = rainbow.FrameReplay(capacity, n_step=3, gamma=0.9, device="cpu", prioritized=prioritized, seed=seed,
+                             is_weight_norm=is_weight_norm)
+    for t in range(steps):
+        end = t % 50 == 49
+        rb.add(rng.integers(0, 256, (84, 84), dtype=np.uint8), int(rng.integers(4)), float(rng.choice([0.0, 1.0])),
+               False, end, final_frame=rng.integers(0, 256, (84, 84), dtype=np.uint8) if end else None)
+    return rb
+
+
+@pytest.mark.parametrize("norm", ["batch", "buffer"])
+def test_frame_replay_importance_weights_by_hand(norm):
+    rb = filled_replay(is_weight_norm=norm)
+    slots = sampleable(rb)
+    rb.update_priorities(slots, np.linspace(0.1, 3.0, len(slots)))
+    beta = 0.7
+    batch = rb.sample(16, beta)
+    p, p_min = rb.tree[batch.slots], min(rb.tree[slots])
+    expected = (p / (p.min() if norm == "batch" else p_min)) ** -beta
+    np.testing.assert_allclose(batch.weights.numpy(), expected, rtol=1e-6)
+    if norm == "batch":
+        assert batch.weights.max() == 1.0
+    else:
+        assert batch.weights.max() < 1.0  # the buffer's smallest priority was not drawn
+
+
+class ConstantGame(gym.Env):
+    """Blank 84x84 frames, reward 1 per step, over after 40 steps; records the actions it gets."""
+
+    observation_space = gym.spaces.Box(0, 255, (84, 84), np.uint8)
+    action_space = gym.spaces.Discrete(3)
+
+    def __init__(self):
+        self.actions, self.t = [], 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros((84, 84), np.uint8), {}
+
+    def step(self, action):
+        self.actions.append(int(action))
+        self.t += 1
+        return np.zeros((84, 84), np.uint8), 1.0, self.t == 40, False, {}
+
+
+def test_evaluation_is_ders_protocol():
+    torch.manual_seed(0)
+    net = rainbow.MaCN(3, rainbow.Args(hidden_size=16), False, False)
+    support = torch.linspace(-10, 10, 51)
+    net.eval()
+    greedy = rainbow.act(net, np.zeros((4, 84, 84), np.uint8), support, "cpu")
+    net.train()
+    env = ConstantGame()
+    # epsilon 0: greedy in the noise-free network, every step
+    assert rainbow.evaluate(net, env, 2, 0, support, "cpu", epsilon=0.0) == [40.0, 40.0]
+    assert env.actions == [greedy] * 80 and net.training
+    # epsilon 1: all random, from the evaluation's own generator: repeatable, and the training RNGs untouched
+    states = (random.getstate(), np.random.get_state()[1].copy(), torch.get_rng_state())
+    runs = []
+    for _ in range(2):
+        env.actions = []
+        rainbow.evaluate(net, env, 1, 5, support, "cpu", epsilon=1.0)
+        runs.append(env.actions)
+    assert runs[0] == runs[1] and set(runs[0]) == {0, 1, 2}
+    assert random.getstate() == states[0] and np.array_equal(np.random.get_state()[1], states[1])
+    assert torch.equal(torch.get_rng_state(), states[2])
+    # --eval-max-steps cuts each episode and scores it as it stands, with a line per episode
+    lines = []
+    assert rainbow.evaluate(net, env, 3, 0, support, "cpu", max_steps=7, log=lines.append) == [7.0] * 3
+    assert len(lines) == 3 and "7 steps (cut at --eval-max-steps)" in lines[0]
+
+
+def reference_forward(net, obs):
+    """DER's network written out plainly: the noisy weights composed in every forward, the frames
+    scaled in every call."""
+    def noisy(layer, x):
+        weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.eps_out, layer.eps_in)
+        return F.linear(x, weight, layer.bias_mu + layer.bias_sigma * layer.eps_out)
+
+    phi = net.features(obs.float() / 255.0)
+    value = noisy(net.value[2], F.relu(noisy(net.value[0], phi))).view(-1, 1, net.num_atoms)
+    advantage = noisy(net.advantage[2], F.relu(noisy(net.advantage[0], phi))).view(-1, net.num_actions, net.num_atoms)
+    return (value + advantage - advantage.mean(1, keepdim=True)).log_softmax(-1), phi
+
+
+def reference_errors(net, target, batch, support):
+    """The three per-sample errors with a C51 projection done atom by atom in Python."""
+    log_probs, phi = reference_forward(net, batch.obs)
+    log_probs_a = log_probs[range(len(batch.actions)), batch.actions]
+    with torch.no_grad():
+        next_log_probs, next_phi = reference_forward(net, batch.next_obs)
+        next_actions = (next_log_probs.exp() * support).sum(-1).argmax(1)
+        next_probs = reference_forward(target, batch.next_obs)[0][range(len(batch.actions)), next_actions].exp()
+        v_min, v_max, n = float(support[0]), float(support[-1]), len(support)
+        delta = (v_max - v_min) / (n - 1)
+        m = torch.zeros_like(next_probs)
+        for i in range(len(batch.actions)):
+            for j in range(n):
+                tz = min(max(float(batch.returns[i] + batch.discounts[i] * support[j]), v_min), v_max)
+                b = (tz - v_min) / delta
+                lower, upper = int(np.floor(b)), int(np.ceil(b))
+                if lower == upper:
+                    m[i, lower] += next_probs[i, j]
+                else:
+                    m[i, lower] += next_probs[i, j] * (upper - b)
+                    m[i, upper] += next_probs[i, j] * (b - lower)
+    r_hat, phi_hat = net.predict(phi, batch.actions)
+    return torch.stack([-(m * log_probs_a).sum(-1), (r_hat - batch.returns).square(),
+                        (phi_hat - next_phi).square().mean(1)])
+
+
+def test_the_fast_step_computes_the_plain_step():
+    """The step's losses and gradients equal a plain computation on a fixed batch, and the fused Adam
+    step equals torch's plain Adam step."""
+    torch.manual_seed(0)
+    args = rainbow.Args(hidden_size=32, model_hidden_size=16, v_min=-2.0, v_max=2.0)
+    net, target = (rainbow.MaCN(4, args, True, True) for _ in range(2))
+    support = torch.linspace(args.v_min, args.v_max, args.num_atoms)
+    batch = filled_replay().sample(8, 0.5)
+    net.reset_noise()
+    target.reset_noise()
+    errors, _ = rainbow.losses(net, target, batch, support, "real", args.v_min, args.v_max)
+    expected = reference_errors(net, target, batch, support)
+    torch.testing.assert_close(errors, expected, rtol=1e-5, atol=1e-6)
+    grads = []
+    for e in (errors, expected):
+        net.zero_grad()
+        (torch.tensor([1.0, 3.0, 5.0]) * (batch.weights * e).mean(1)).sum().backward()
+        grads.append([p.grad.clone() for p in net.parameters()])
+    for fast, plain in zip(*grads):
+        torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-7)
+    plain_net = rainbow.MaCN(4, args, True, True)
+    plain_net.load_state_dict(net.state_dict())
+    before = [p.detach().clone() for p in net.parameters()]
+    fused = rainbow.make_optimizer(net, args)
+    plain = torch.optim.Adam(plain_net.parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    assert fused.defaults["fused"]
+    for _ in range(3):
+        for model, optimizer in ((net, fused), (plain_net, plain)):
+            for p, g in zip(model.parameters(), grads[0]):
+                p.grad = g.clone()
+            optimizer.step()
+    for a, b in zip(net.parameters(), plain_net.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-8)
+    assert all(not torch.equal(a, b) for a, b in zip(net.parameters(), before))  # the steps did move them

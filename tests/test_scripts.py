@@ -31,11 +31,13 @@ def test_smoke_every_replay_mode_logs_finite_values(tmp_path, script, replay, he
                "--save-model")
     logged = scalars(tmp_path / "runs" / "smoke")
     extra_keys, actor_updates = SCRIPTS[script]
-    wanted, unwanted = expected_keys(KEYS | extra_keys, heads)
+    wanted, unwanted = expected_keys(KEYS | extra_keys, heads, replay)
     assert wanted <= set(logged), wanted - set(logged)
     assert not unwanted & set(logged)  # no model error without its head
     assert len(logged["losses/qf_loss"]) == SMOKE_WINDOWS
     assert len(logged["eval/episodic_return"]) == SMOKE_EVALS
+    if replay != "uniform":  # Eq. (9) weights, divided by the buffer-wide largest: in (0, 1]
+        assert all(0 < w <= 1 for w in logged["charts/is_weight_mean"])
     for tag, values in logged.items():
         assert np.all(np.isfinite(values)), tag
     saved = torch.load(tmp_path / "runs" / "smoke" / script.replace(".py", ".pt"), weights_only=True)

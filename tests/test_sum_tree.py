@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from common import ReplayBuffer, SumTree
+from common import ReplayBuffer, SumTree, importance_weights
 
 
 def assert_consistent(tree: SumTree):
@@ -100,6 +100,25 @@ def test_importance_weights_against_hand_computation():
     assert batch.weights.dtype == torch.float32 and batch.weights.max() <= 1.0
     # by hand for the largest priority: (sqrt(4)/sqrt(0.5))^-0.6 = 2^-0.9
     assert w_all[3] == pytest.approx(2**-0.9, rel=1e-5)
+
+
+def test_batch_normalised_importance_weights_against_hand_computation():
+    # p = 1, 2, 4 sampled, the buffer's smallest 0.5, beta = 0.5
+    p, beta = np.array([1.0, 2.0, 4.0]), 0.5
+    np.testing.assert_allclose(importance_weights(p, 0.5, beta, "buffer"), [2**-0.5, 0.5, 8**-0.5])
+    np.testing.assert_allclose(importance_weights(p, 0.5, beta, "batch"), [1.0, 2**-0.5, 0.5])  # DER's rule
+    with pytest.raises(ValueError, match="unknown importance-weight"):
+        importance_weights(p, 0.5, beta, "max")
+    # in the buffer: each batch's own largest weight is 1, the ratios within it those of Eq. (9)
+    sigma = np.array([0.5, 1.0, 2.0, 4.0])
+    rb = filled_buffer(sigma, alpha=0.5, eps=1e-6)
+    rb.is_weight_norm = "batch"
+    batch = rb.sample(3, 0.6)
+    q = (sigma[batch.indices] + 1e-6) ** 0.5
+    np.testing.assert_allclose(batch.weights.numpy(), (q / q.min()) ** -0.6, rtol=1e-6)
+    assert batch.weights.max() == 1.0
+    with pytest.raises(ValueError, match="is_weight_norm"):
+        ReplayBuffer(4, (1,), (1,), torch.device("cpu"), prioritized=True, is_weight_norm="max")
 
 
 def test_new_transitions_get_the_max_priority_seen_so_far():

@@ -1,0 +1,174 @@
+"""Aggregate statistics of a benchmarks/run.py results folder, the way Agarwal et al. (2021, "Deep RL at
+the edge of the statistical precipice") ask for them, computed with their `rliable` library:
+
+  per env and mode   the mean final score over seeds with a 95% bootstrap interval (over seeds)
+  across envs        IQM and mean of normalised scores with 95% stratified-bootstrap intervals, and the
+                     probability that one mode improves on another
+  profile.png        the performance profile: the fraction of runs above each normalised score
+
+Scores are normalised per env by given reference scores (Atari: (score - random) / (human - random),
+with --reference atari), or else by the min and max of all the runs of that env (--reference minmax).
+Only complete seeds enter the aggregates across envs: a mode's seeds must have a result in every env.
+
+  python benchmarks/aggregate.py --results benchmarks/results/atari100k_der --reference atari
+"""
+
+import argparse
+import csv
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+REPS = 10_000  # bootstrap replications (rliable's default is 50,000; 10,000 moves a 95% bound by < 1% here)
+# rliable 1.2 hands arch a RandomState, which arch 7 deprecates in favour of a Generator: same numbers
+warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
+
+
+def load_scores(results: Path) -> dict:
+    """{(env_id, mode): {seed: final score}} from the run records (or, for older folders, results.csv)."""
+    scores = {}
+    records = sorted((results / "records").glob("*.json")) if (results / "records").exists() else []
+    if records:
+        rows = [json.loads(path.read_text()) for path in records]
+        rows = [dict(r, final_eval=r["curve"][-1][1] if r["curve"] else None) for r in rows if r["returncode"] == 0]
+    else:
+        with open(results / "results.csv") as f:
+            rows = [r for r in csv.DictReader(f) if r["final_eval"] not in ("", "None")]
+    for r in rows:
+        if r["final_eval"] is not None:
+            scores.setdefault((r["env_id"], r["mode"]), {})[int(r["seed"])] = float(r["final_eval"])
+    return scores
+
+
+def normaliser(scores: dict, reference: dict | None):
+    """score -> normalised score per env: (s - low) / (high - low) with reference (low, high) per env, or
+    the min and max over every run of the env when there is no reference for it."""
+    bounds = {}
+    for (env, _), by_seed in scores.items():
+        low, high = bounds.get(env, (np.inf, -np.inf))
+        bounds[env] = (min(low, *by_seed.values()), max(high, *by_seed.values()))
+    if reference:
+        bounds.update({env: reference[env] for env in bounds if env in reference})
+    return lambda env, s: (s - bounds[env][0]) / (bounds[env][1] - bounds[env][0] or 1.0)
+
+
+def per_env_intervals(scores: dict, seed: int = 0) -> dict:
+    """{(env, mode): (mean, low, high, runs)}: the mean over seeds and its 95% percentile-bootstrap interval."""
+    from rliable import library as rly
+
+    out = {}
+    for key, by_seed in scores.items():
+        x = np.array(list(by_seed.values()), float)[:, None]  # (runs, 1 task)
+        point, interval = rly.get_interval_estimates({"m": x}, lambda s: np.array([s.mean()]), reps=REPS,
+                                                     random_state=np.random.RandomState(seed))
+        out[key] = (float(point["m"][0]), float(interval["m"][0, 0]), float(interval["m"][1, 0]), len(x))
+    return out
+
+
+def score_matrices(scores: dict, normalise, envs: list, modes: list) -> dict:
+    """{mode: (runs x envs) normalised scores} over the seeds that every env has for that mode."""
+    matrices = {}
+    for mode in modes:
+        seeds = set.intersection(*(set(scores.get((env, mode), {})) for env in envs))
+        if seeds:
+            matrices[mode] = np.array([[normalise(env, scores[env, mode][s]) for env in envs] for s in sorted(seeds)])
+    return matrices
+
+
+def aggregates(matrices: dict, seed: int = 0) -> dict:
+    """{mode: {"IQM": (point, low, high), "mean": (...)}} with 95% stratified-bootstrap intervals."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    funcs = {"IQM": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
+    point, interval = rly.get_interval_estimates(
+        matrices, lambda x: np.array([f(x) for f in funcs.values()]), reps=REPS, random_state=np.random.RandomState(seed))
+    return {mode: {name: (float(point[mode][i]), float(interval[mode][0, i]), float(interval[mode][1, i]))
+                   for i, name in enumerate(funcs)} for mode in matrices}
+
+
+def improvement(matrices: dict, x: str, y: str, seed: int = 0) -> tuple:
+    """P(X > Y): the probability that a run of mode x scores above a run of mode y on a random env, with
+    its 95% stratified-bootstrap interval (point, low, high)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    point, interval = rly.get_interval_estimates({"p": (matrices[x], matrices[y])}, metrics.probability_of_improvement,
+                                                 reps=2_000, random_state=np.random.RandomState(seed))
+    low, high = np.ravel(interval["p"])
+    return float(np.ravel(point["p"])[0]), float(low), float(high)
+
+
+def plot_profile(matrices: dict, path: Path, xlabel: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+
+    top = max(1.0, max(m.max() for m in matrices.values()))
+    taus = np.linspace(min(0.0, min(m.min() for m in matrices.values())), top, 101)
+    profiles, intervals = rly.create_performance_profile(matrices, taus, reps=2_000)
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for mode, profile in profiles.items():
+        ax.plot(taus, profile, label=mode)
+        ax.fill_between(taus, intervals[mode][0], intervals[mode][1], alpha=0.2)
+    ax.set(xlabel=xlabel, ylabel="fraction of runs with score > τ", ylim=(0, 1.02))
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def report(scores: dict, envs: list, modes: list, reference: dict | None, label: str) -> tuple:
+    """Markdown tables of the per-env intervals and the aggregates, and the score matrices."""
+    normalise = normaliser(scores, reference)
+    per_env = per_env_intervals(scores)
+    lines = [f"| env | mode | runs | mean score [95% CI] | {label} of the mean |", "|---|---|---|---|---|"]
+    for env in envs:
+        for mode in modes:
+            if (env, mode) in per_env:
+                mean, low, high, runs = per_env[env, mode]
+                lines.append(f"| {env} | {mode} | {runs} | {mean:.1f} [{low:.1f}, {high:.1f}] | {normalise(env, mean):.3f} |")
+    matrices = score_matrices(scores, normalise, envs, modes)
+    if matrices:
+        lines += ["", f"Across {len(envs)} envs ({label}; 95% stratified-bootstrap intervals):", "",
+                  "| mode | runs per env | IQM | mean |", "|---|---|---|---|"]
+        for mode, stats in aggregates(matrices).items():
+            lines.append(f"| {mode} | {len(matrices[mode])} | " + " | ".join(
+                f"{p:.3f} [{lo:.3f}, {hi:.3f}]" for p, lo, hi in stats.values()) + " |")
+        ordered = [m for m in modes if m in matrices]
+        for i, x in enumerate(ordered):
+            for y in ordered[i + 1:]:
+                p, lo, hi = improvement(matrices, x, y)
+                lines.append(f"\nP({x} > {y}) = {p:.3f} [{lo:.3f}, {hi:.3f}]")
+    return "\n".join(lines) + "\n", matrices
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", type=Path, required=True, help="a benchmarks/run.py --out folder")
+    parser.add_argument("--reference", choices=["atari", "minmax"], default="minmax",
+                        help="atari: human-normalised (random and human scores of atari100k.py); minmax: per env")
+    args = parser.parse_args()
+    scores = load_scores(args.results)
+    if not scores:
+        parser.error(f"no finished runs in {args.results}")
+    envs = sorted({env for env, _ in scores})
+    modes = sorted({mode for _, mode in scores})
+    reference, label = None, "min-max normalised"
+    if args.reference == "atari":
+        from atari100k import SCORES  # beside this file
+
+        reference = {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
+        label = "human-normalised"
+    text, matrices = report(scores, envs, modes, reference, label)
+    (args.results / "aggregate.md").write_text(text)
+    if matrices:
+        plot_profile(matrices, args.results / "profile.png", label + " score τ")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
