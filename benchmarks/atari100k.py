@@ -1,9 +1,13 @@
 """Atari 100k with maper_rainbow.py: 100,000 agent steps (400k frames) per run, one evaluation of 10
 episodes at the end, then the raw and human-normalised score of every run beside DER's published one.
 
-The runs go through benchmarks/run.py (same pool, logs and results.csv); this adds atari100k.md, with
-each run's gradient steps per second and the MaPER / PER time per gradient step per game, and
-training.png (the training episodes' scores):
+The runs go through benchmarks/run.py (same pool, logs, results.csv, and a record per finished run, so
+the same command issued again runs only what is missing: a sweep can span several sessions). This adds
+atari100k.md: every run's score and gradient steps per second; per game the mean and spread over seeds,
+raw and human-normalised, beside DER's published score; over the games the IQM and mean human-normalised
+score with 95% stratified-bootstrap intervals (rliable, via benchmarks/aggregate.py) and P(maper > per);
+the MaPER / PER time per gradient step per game. Plots: training.png (the training episodes' scores) and
+profile.png (the performance profile):
 
   python benchmarks/atari100k.py --games RoadRunner KungFuMaster --modes maper per --seeds 1 2 \
       --workers 2 --out benchmarks/results/atari100k
@@ -74,27 +78,63 @@ def main():
     invocation = "python benchmarks/atari100k.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     lines = [f"`{invocation}`", "", "| game | mode | seed | score (10 episodes) | human-normalised | DER published (HNS) | gradient steps/s |",
              "|---|---|---|---|---|---|---|"]
-    summary = ["| game | mode | runs | mean score | mean human-normalised | mean gradient steps/s |", "|---|---|---|---|---|---|"]
-    speed = {}  # (game, mode): mean gradient steps per second over the runs
     for game in args.games:
         der = SCORES[game][0]
         for mode in args.modes:
-            group = [r for r in rows if r["env_id"] == f"ALE/{game}-v5" and r["mode"] == mode]
-            for r in group:
-                score = float(r["final_eval"])
-                lines.append(f"| {game} | {mode} | {r['seed']} | {score:.1f} | {normalised(game, score):.3f} | "
-                             f"{der:.1f} ({normalised(game, der):.3f}) | {r['gps']:.2f} |")
-            if group:
-                scores = [float(r["final_eval"]) for r in group]
-                speed[game, mode] = np.mean([r["gps"] for r in group])
-                summary.append(f"| {game} | {mode} | {len(group)} | {np.mean(scores):.1f} | "
-                               f"{np.mean([normalised(game, s) for s in scores]):.3f} | {speed[game, mode]:.2f} |")
-    ratios = [f"{game}: time per gradient step, maper / per = {speed[game, 'per'] / speed[game, 'maper']:.3f}"
-              for game in args.games if (game, "maper") in speed and (game, "per") in speed]
-    text = "\n".join(lines) + "\n\n" + "\n".join(summary) + "\n" + "".join(f"\n{r}\n" for r in ratios)
+            for r in rows:
+                if r["env_id"] == f"ALE/{game}-v5" and r["mode"] == mode:
+                    score = float(r["final_eval"])
+                    lines.append(f"| {game} | {mode} | {r['seed']} | {score:.1f} | {normalised(game, score):.3f} | "
+                                 f"{der:.1f} ({normalised(game, der):.3f}) | {r['gps']:.2f} |")
+    text = "\n".join(lines) + "\n\n" + summary(args, rows)
     (args.out / "atari100k.md").write_text(text)
     print(text)
     plot_training_returns(args)
+
+
+def summary(args, rows: list) -> str:
+    """Per game: mean and spread over seeds, raw and human-normalised, beside DER's published score; over
+    the games: IQM and mean human-normalised score with 95% stratified-bootstrap intervals (rliable, through
+    benchmarks/aggregate.py), P(maper > per), and profile.png."""
+    import aggregate  # benchmarks/aggregate.py, beside this file
+
+    envs = [f"ALE/{g}-v5" for g in args.games]
+    scores = {key: by_seed for key, by_seed in aggregate.load_scores(args.out).items()
+              if key[0] in envs and key[1] in args.modes}
+    reference = {f"ALE/{g}-v5": (random, human) for g, (_, random, human) in SCORES.items()}
+    per_env = aggregate.per_env_intervals(scores)
+    lines = ["| game | mode | runs | mean score ± std [95% CI] | mean HNS | DER published (HNS) | mean / DER's | gradient steps/s |",
+             "|---|---|---|---|---|---|---|---|"]
+    speed = {}  # (game, mode): mean gradient steps per second over the runs
+    for game, env in zip(args.games, envs):
+        der = SCORES[game][0]
+        for mode in args.modes:
+            if (env, mode) not in scores:
+                continue
+            values = list(scores[env, mode].values())
+            mean, low, high, runs = per_env[env, mode]
+            speed[game, mode] = np.mean([r["gps"] for r in rows if r["env_id"] == env and r["mode"] == mode])
+            lines.append(f"| {game} | {mode} | {runs} | {mean:.1f} ± {np.std(values):.1f} [{low:.1f}, {high:.1f}] | "
+                         f"{normalised(game, mean):.3f} | {der:.1f} ({normalised(game, der):.3f}) | {mean / der:.2f} | "
+                         f"{speed[game, mode]:.2f} |")
+    matrices = aggregate.score_matrices(scores, aggregate.normaliser(scores, reference), envs, args.modes)
+    if matrices:
+        der_hns = np.array([normalised(g, SCORES[g][0]) for g in args.games])
+        lines += ["", f"Across {len(envs)} games, human-normalised (95% stratified-bootstrap intervals over seeds; "
+                  "a mode's seeds that lack a game are left out):", "", "| | runs per game | IQM | mean |", "|---|---|---|---|"]
+        for mode, stats in aggregate.aggregates(matrices).items():
+            lines.append(f"| {mode} | {len(matrices[mode])} | " + " | ".join(
+                f"{p:.3f} [{lo:.3f}, {hi:.3f}]" for p, lo, hi in stats.values()) + " |")
+        from scipy.stats import trim_mean
+
+        lines.append(f"| DER published (one score per game) | | {trim_mean(der_hns, 0.25):.3f} | {der_hns.mean():.3f} |")
+        if "maper" in matrices and "per" in matrices:
+            p, lo, hi = aggregate.improvement(matrices, "maper", "per")
+            lines.append(f"\nP(maper > per) = {p:.3f} [{lo:.3f}, {hi:.3f}]")
+        aggregate.plot_profile(matrices, args.out / "profile.png", "human-normalised score τ")
+    ratios = [f"{game}: time per gradient step, maper / per = {speed[game, 'per'] / speed[game, 'maper']:.3f}"
+              for game in args.games if (game, "maper") in speed and (game, "per") in speed]
+    return "\n".join(lines) + "\n" + "".join(f"\n{r}\n" for r in ratios)
 
 
 def plot_training_returns(args):

@@ -132,7 +132,7 @@ def main():
         path = out / "records" / f"{run['name']}.json"
         if path.exists():
             run.update({k: v for k, v in json.loads(path.read_text()).items() if k != "command"})
-        elif (out / "runs" / run["name"]).exists():  # folders from before records were written
+        elif args.report_only and (out / "runs" / run["name"]).exists():  # folders from before records existed
             run.update(summarise(out / "runs" / run["name"]), returncode=0, wall_s=None)
         return run.get("returncode") == 0
 

@@ -1,0 +1,75 @@
+"""benchmarks/: the aggregate statistics against hand computations, and a sweep of run.py that is
+issued twice (the second time it runs only what is missing)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import aggregate  # noqa: E402
+
+# two envs, two modes, two seeds; min-max bounds per env: A (0, 10), B (5, 10)
+SCORES = {("A", "x"): {1: 0.0, 2: 10.0}, ("B", "x"): {1: 5.0, 2: 5.0},
+          ("A", "y"): {1: 10.0, 2: 10.0}, ("B", "y"): {1: 10.0, 2: 10.0}}
+
+
+def test_normalisation_by_min_max_and_by_reference():
+    minmax = aggregate.normaliser(SCORES, None)
+    assert minmax("A", 5.0) == 0.5 and minmax("B", 7.5) == 0.5
+    by_reference = aggregate.normaliser(SCORES, {"A": (0.0, 20.0)})  # B keeps its min-max bounds
+    assert by_reference("A", 5.0) == 0.25 and by_reference("B", 7.5) == 0.5
+
+
+def test_aggregates_against_hand_computation():
+    matrices = aggregate.score_matrices(SCORES, aggregate.normaliser(SCORES, None), ["A", "B"], ["x", "y"])
+    np.testing.assert_array_equal(matrices["x"], [[0.0, 0.0], [1.0, 0.0]])  # seeds x envs
+    stats = aggregate.aggregates(matrices)
+    # x's four scores 0, 0, 1, 0: the IQM drops one from each end of 0, 0, 0, 1 and averages 0, 0
+    assert stats["x"]["IQM"][0] == 0.0 and stats["x"]["mean"][0] == 0.25
+    assert stats["y"]["IQM"] == (1.0, 1.0, 1.0) and stats["y"]["mean"] == (1.0, 1.0, 1.0)
+    low, high = stats["x"]["mean"][1:]
+    assert 0.0 <= low <= 0.25 <= high <= 0.5  # resampling seeds within each env: the mean lies in [0, 0.5]
+    # P(y > x) per env, ties counting half: A: y = 1, 1 against x = 0, 1 -> (2 + 0.5 * 2) / 4; B: 1
+    assert aggregate.improvement(matrices, "y", "x")[0] == pytest.approx((0.75 + 1.0) / 2)
+    per_env = aggregate.per_env_intervals(SCORES)
+    assert per_env["B", "x"] == (5.0, 5.0, 5.0, 2)
+    mean, low, high, runs = per_env["A", "x"]
+    assert mean == 5.0 and 0.0 <= low <= 5.0 <= high <= 10.0 and runs == 2
+
+
+def test_only_seeds_that_every_env_has_enter_the_aggregates():
+    scores = {**SCORES, ("A", "x"): {1: 0.0, 2: 10.0, 3: 4.0}}  # seed 3 has no result on B
+    matrices = aggregate.score_matrices(scores, aggregate.normaliser(scores, None), ["A", "B"], ["x"])
+    assert matrices["x"].shape == (2, 2)
+
+
+def sweep(out, *modes):
+    command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids",
+               "Pendulum-v1", "--modes", *modes, "--seeds", "1", "--total-timesteps", "300", "--workers", "1",
+               "--out", str(out), "--extra=--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 "
+               "--train-frequency 50 --gradient-steps 5 --loss-window 5 --eval-frequency 300 --eval-episodes 1 --no-cuda"]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout
+
+
+def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
+    out = sweep(tmp_path, "uniform")
+    assert "1 runs, 0 already done, 1 to run" in out
+    record = json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text())
+    assert record["returncode"] == 0 and record["seed"] == 1 and len(record["curve"]) == 1
+    assert record["commit"] and "--replay uniform" in record["command"]
+    # a run that died left a folder and no record: it is started afresh, the finished one is skipped
+    (tmp_path / "runs" / "Pendulum-v1__per__1").mkdir()
+    (tmp_path / "runs" / "Pendulum-v1__per__1" / "stale").write_text("from the run that died")
+    out = sweep(tmp_path, "uniform", "per")
+    assert "2 runs, 1 already done, 1 to run" in out
+    assert not (tmp_path / "runs" / "Pendulum-v1__per__1" / "stale").exists()
+    assert json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text()) == record
+    rows = (tmp_path / "results.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[1].startswith("Pendulum-v1,uniform,1,") and rows[2].startswith("Pendulum-v1,per,1,")
