@@ -106,6 +106,9 @@ class Args:
     """temperature T of the dynamic weight averaging"""
     loss_window: int = 64
     """gradient steps per update window of the dynamic loss weights"""
+    loss_scale_cap: bool = True
+    """cap each model loss's magnitude scale so that its gradient on the CNN is no larger than the C51 loss's (README:
+    on sparse games the window-0 scales let the reward loss swamp the C51 loss); --no-loss-scale-cap: the SAC/TD3 rule"""
 
     # Evaluation
     eval_frequency: int = 0
@@ -529,7 +532,8 @@ if __name__ == "__main__":
     rb = FrameReplay(args.buffer_size, args.n_step, args.gamma, device, prioritized=args.replay != "uniform",
                      alpha=args.per_alpha, eps=args.per_eps, seed=args.seed, is_weight_norm=args.is_weight_norm)
     components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
-    loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
+    loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic",
+                                      cap_scales=args.loss_scale_cap)
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
     stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/clip_fraction"]
@@ -580,11 +584,12 @@ if __name__ == "__main__":
             errors, q_values = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
             component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
             loss = (xi * component_losses).sum()  # Eq. (5)
-            if updates % args.loss_window == 0:  # once per window: each xi_k * L_k's gradient norm on the CNN
-                for c, weighted in zip(components, xi * component_losses):
-                    grads = torch.autograd.grad(weighted, trunk, retain_graph=True)
-                    writer.add_scalar(f"losses/grad_norm_{c}", torch.linalg.vector_norm(torch.stack(
-                        [torch.linalg.vector_norm(g) for g in grads])).item(), global_step)
+            if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
+                norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
+                    component, trunk, retain_graph=True)])).item() for component in component_losses]
+                loss_weights.observe_gradients(norms)  # for --loss-scale-cap
+                for c, norm, x in zip(components, norms, xi.tolist()):
+                    writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
             optimizer.zero_grad()
             loss.backward()
             grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)

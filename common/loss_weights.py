@@ -7,6 +7,11 @@ The paper adapts xi "by a dynamic method" (Liu et al. 2019, DWA; Liang & Zhang 2
 * an update window is a fixed number of gradient steps; L_k(e) is the mean batch loss of component k
   over window e (`add` each step's losses, `end_window` at the end);
 * magnitude scales: after window 0, s_Q = 1 and s_k = L_Q(0) / L_k(0), fixed from then on;
+* with `cap_scales` (Rainbow; README.md: Decisions), the caller hands over, once per window, the norms
+  g_k of each unweighted loss's gradient on the shared network (`observe_gradients`); from window 1 on
+  s_k = min(L_Q(0) / L_k(0), G_k), G_k the running geometric mean (factor `ema` per window) of
+  g_Q / g_k: no model loss moves the shared network harder than the Q loss does, and a model loss whose
+  gradient shrinks keeps its window-0 scale (the paper's curriculum: the TD part takes over);
 * DWA: from window 2 on, r_k = L_k(e-1) / L_k(e-2) and lambda_k = K exp(r_k / T) / sum_j exp(r_j / T);
 * xi_k = lambda_k * s_k. With `dynamic=False` every xi_k stays 1 (the ablation of Fig. C.5(b)).
 
@@ -27,11 +32,15 @@ class DynamicLossWeights:
     """Call `add` after every gradient step with that step's component losses, and `end_window`
     at the end of each update window; `xi` holds the weights to use in the next window."""
 
-    def __init__(self, num_components: int, temperature: float = 50.0, dynamic: bool = True):
-        if num_components < 1 or temperature <= 0:
-            raise ValueError(f"need >= 1 component and temperature > 0, got {num_components}, {temperature}")
-        self.temperature, self.dynamic = temperature, dynamic
-        self.scales = np.ones(num_components)  # s_k
+    def __init__(self, num_components: int, temperature: float = 50.0, dynamic: bool = True, cap_scales: bool = False,
+                 ema: float = 0.9):
+        if num_components < 1 or temperature <= 0 or not 0 <= ema < 1:
+            raise ValueError(f"need >= 1 component, temperature > 0 and 0 <= ema < 1, got {num_components}, "
+                             f"{temperature}, {ema}")
+        self.temperature, self.dynamic, self.cap_scales, self.ema = temperature, dynamic, cap_scales, ema
+        self.initial_scales = np.ones(num_components)  # s_k from window 0
+        self.scales = np.ones(num_components)  # s_k in use
+        self.log_gradient_ratio = None  # running mean of log(g_Q / g_k), with cap_scales
         self.lambdas = np.ones(num_components)  # DWA factors
         self.previous = None  # L_k of the last finished window
         self.windows = 0  # finished windows
@@ -46,8 +55,22 @@ class DynamicLossWeights:
         window ends, so adding never waits for a GPU) or an array."""
         self.sum, self.steps = self.sum + losses, self.steps + 1
 
+    def observe_gradients(self, norms) -> None:
+        """Norms g_k of the gradients of the unweighted losses L_k (Q first) on the shared network, at one
+        step of the window; non-positive or non-finite norms are skipped."""
+        norms = np.asarray(norms, dtype=np.float64)
+        ratio = np.log(_safe_ratio(np.full_like(norms, norms[0]), norms))
+        defined = np.isfinite(norms) & (norms > 0) & np.isfinite(norms[0]) & (norms[0] > 0)
+        if self.log_gradient_ratio is None:
+            self.log_gradient_ratio = np.where(defined, ratio, np.nan)
+        else:
+            old = self.log_gradient_ratio
+            mixed = np.where(np.isnan(old), ratio, self.ema * old + (1 - self.ema) * ratio)
+            self.log_gradient_ratio = np.where(defined, mixed, old)
+
     def end_window(self) -> np.ndarray:
-        """Close the window: its mean losses give the scales (window 0) or the DWA factors; returns xi."""
+        """Close the window: its mean losses give the scales (window 0; later windows cap them with
+        `cap_scales`) and the DWA factors; returns xi."""
         if self.steps == 0:
             raise ValueError("end_window called on an empty window")
         means = np.asarray((self.sum / self.steps).tolist(), dtype=np.float64)
@@ -55,9 +78,14 @@ class DynamicLossWeights:
             raise ValueError(f"expected {self.scales.size} losses per step, got shape {means.shape}")
         if self.dynamic:
             if self.windows == 0:  # magnitude scales, fixed from window 0 on
-                self.scales = _safe_ratio(np.full_like(means, means[0]), means)
-                self.scales[0] = 1.0
+                self.initial_scales = _safe_ratio(np.full_like(means, means[0]), means)
+                self.initial_scales[0] = 1.0
+                self.scales = self.initial_scales.copy()
             else:  # DWA for the next window, from the ratio of the last two windows
+                if self.cap_scales and self.log_gradient_ratio is not None:  # gradients no larger than Q's
+                    cap = np.exp(np.nan_to_num(self.log_gradient_ratio, nan=np.inf))
+                    self.scales = np.minimum(self.initial_scales, cap)
+                    self.scales[0] = 1.0
                 ratios = _safe_ratio(means, self.previous) / self.temperature
                 exp = np.exp(ratios - ratios.max())  # softmax, shifted for stability
                 self.lambdas = means.size * exp / exp.sum()

@@ -69,3 +69,27 @@ def test_wrong_number_of_losses_is_an_error():
     w.add(np.array([1.0, 2.0, 3.0]))
     with pytest.raises(ValueError, match="expected 2"):
         w.end_window()
+
+
+def test_gradient_capped_scales_against_hand_computation():
+    # RoadRunner's pattern: window 0's reward and transition losses are tiny, so their scales are huge
+    w = DynamicLossWeights(3, temperature=1e9, cap_scales=True, ema=0.5)  # lambda = 1 to 1e-9
+    w.observe_gradients([1.0, 0.5, 0.01])  # g_Q / g_k = 2 and 100
+    run_windows(w, [[[2.0, 0.01, 0.1]]])
+    np.testing.assert_allclose(w.scales, [1.0, 200.0, 20.0])  # window 0: L_Q(0) / L_k(0), uncapped
+    w.observe_gradients([1.0, 2.0, 0.1])  # g_Q / g_k = 0.5 and 10
+    xi = run_windows(w, [[[1.0, 0.1, 0.01]]])
+    # running geometric means over the two observations: sqrt(2 * 0.5) = 1 and sqrt(100 * 10)
+    np.testing.assert_allclose(w.scales, [1.0, 1.0, 20.0])  # min(200, 1), min(20, 31.6)
+    np.testing.assert_allclose(xi, [1.0, 1.0, 20.0], rtol=1e-6)
+    w.observe_gradients([1.0, 0.0, float("nan")])  # undefined ratios leave the running means as they are
+    run_windows(w, [[[1.0, 0.1, 0.01]]])
+    np.testing.assert_allclose(w.scales, [1.0, 1.0, 20.0])
+    w.observe_gradients([1.0, 1e-6, 1.0])  # the reward gradient shrinks: G_R = sqrt(1 * 1e6) = 1000
+    run_windows(w, [[[1.0, 0.1, 0.01]]])
+    # reward back up to its window-0 scale, min(200, 1000); transition: G_T = sqrt(31.6 * 1) = 5.6
+    np.testing.assert_allclose(w.scales, [1.0, 200.0, np.sqrt(np.sqrt(1000.0))])
+    uncapped = DynamicLossWeights(3, temperature=1e9)
+    uncapped.observe_gradients([1.0, 2.0, 0.1])
+    run_windows(uncapped, [[[2.0, 0.01, 0.1]], [[1.0, 0.1, 0.01]]])
+    np.testing.assert_allclose(uncapped.scales, [1.0, 200.0, 20.0])  # the SAC/TD3 rule: fixed
