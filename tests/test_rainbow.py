@@ -174,6 +174,20 @@ def test_clip_fraction_counts_the_clipped_steps(tmp_path):
     assert logged["charts/clip_fraction"] == [1.0] * 20
 
 
+def test_the_loss_scale_cap_follows_the_measured_gradients(tmp_path):
+    logged = {}
+    for name, cap in (("capped", "--loss-scale-cap"), ("uncapped", "--no-loss-scale-cap")):
+        run_script("maper_rainbow.py", tmp_path, *SMOKE, "--replay", "maper", "--run-name", name, cap, "--eval-episodes", "0")
+        logged[name] = scalars(tmp_path / "runs" / name)
+    capped, uncapped = logged["capped"], logged["uncapped"]
+    assert capped["charts/xi_r"][0] == uncapped["charts/xi_r"][0]  # window 0's scales: the same rule
+    for c in ("r", "t"):
+        first = uncapped[f"charts/xi_{c}"][0]  # a few hundred: Pong's early returns are nearly all zero
+        assert all(abs(x / first - 1) < 0.05 for x in uncapped[f"charts/xi_{c}"])  # SPEC's rule: fixed, times DWA's factor
+        # capped by the measured gradient ratio: well below the window-0 scale (a few units in this run)
+        assert all(x < first / 10 for x in capped[f"charts/xi_{c}"][1:])
+
+
 def test_same_seed_gives_the_same_run(tmp_path):
     logged = []
     for name in ("a", "b"):
