@@ -604,8 +604,8 @@ if __name__ == "__main__":
                     rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
                 loss_weights.add(component_losses)
                 clipped = (grad_norm > args.max_grad_norm).float()
-                window_stats += torch.cat([torch.stack([loss, component_losses[0], q_values.mean(), clipped]),
-                                           errors.mean(1), w.mean()[None]])[: len(stats_names)]
+                row = [torch.stack([loss, component_losses[0], q_values.mean(), clipped]), errors.mean(1)]
+                window_stats += torch.cat(row + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
 
             if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                 xi_values = loss_weights.end_window()

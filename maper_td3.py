@@ -415,7 +415,7 @@ if __name__ == "__main__":
                     loss_weights.add(component_losses)
                     window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
                         torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),
-                        squared.mean((1, 2)), w.mean()[None]])[: len(stats_names)]
+                        squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
 
                 if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                     xi_values = loss_weights.end_window()
