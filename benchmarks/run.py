@@ -128,12 +128,18 @@ def main():
                 runs.append(dict(env_id=env_id, mode=mode, seed=seed, name=name, command=command))
 
     # a run's record: the results of a finished run (from an earlier invocation too)
+    old_times = {}  # folders from before records existed: wall-clock times from their results.csv
+    if args.report_only and (out / "results.csv").exists():
+        with open(out / "results.csv") as f:
+            old_times = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in csv.DictReader(f)}
+
     def load_record(run):
         path = out / "records" / f"{run['name']}.json"
         if path.exists():
             run.update({k: v for k, v in json.loads(path.read_text()).items() if k != "command"})
-        elif args.report_only and (out / "runs" / run["name"]).exists():  # folders from before records existed
-            run.update(summarise(out / "runs" / run["name"]), returncode=0, wall_s=None)
+        elif args.report_only and (out / "runs" / run["name"]).exists():
+            wall_s = old_times.get((run["env_id"], run["mode"], str(run["seed"]))) or None
+            run.update(summarise(out / "runs" / run["name"]), returncode=0, wall_s=wall_s)
         return run.get("returncode") == 0
 
     lock = threading.Lock()
