@@ -125,9 +125,10 @@ def summary(args, rows: list) -> str:
         for mode, stats in aggregate.aggregates(matrices).items():
             lines.append(f"| {mode} | {len(matrices[mode])} | " + " | ".join(
                 f"{p:.3f} [{lo:.3f}, {hi:.3f}]" for p, lo, hi in stats.values()) + " |")
-        from scipy.stats import trim_mean
+        from rliable import metrics
 
-        lines.append(f"| DER published (one score per game) | | {trim_mean(der_hns, 0.25):.3f} | {der_hns.mean():.3f} |")
+        lines.append(f"| DER published (one score per game) | | {metrics.aggregate_iqm(der_hns[None]):.3f} | "
+                     f"{der_hns.mean():.3f} |")
         if "maper" in matrices and "per" in matrices:
             p, lo, hi = aggregate.improvement(matrices, "maper", "per")
             lines.append(f"\nP(maper > per) = {p:.3f} [{lo:.3f}, {hi:.3f}]")

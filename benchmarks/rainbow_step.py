@@ -54,8 +54,9 @@ def make_agent(m, replay: str, heads: str, stored: int, extra: dict):
     k = 1 + 2 * (heads == "both")
     optimizer = (m.make_optimizer(net, args) if hasattr(m, "make_optimizer")  # older scripts: plain Adam
                  else torch.optim.Adam(net.parameters(), lr=args.learning_rate, eps=args.adam_eps))
+    bounds = (args.v_min, args.v_max) if "v_min" in inspect.signature(m.losses).parameters else ()  # older: none
     return dict(m=m, args=args, net=net, target=target, rb=rb, xi=torch.ones(k), weights=DynamicLossWeights(k),
-                optimizer=optimizer, support=torch.linspace(args.v_min, args.v_max, args.num_atoms))
+                optimizer=optimizer, support=torch.linspace(args.v_min, args.v_max, args.num_atoms), bounds=bounds)
 
 
 def gradient_step(a: dict):
@@ -63,8 +64,7 @@ def gradient_step(a: dict):
     net.reset_noise()
     a["target"].reset_noise()
     batch = a["rb"].sample(args.batch_size, 0.5)
-    bounds = (args.v_min, args.v_max) if "v_min" in inspect.signature(m.losses).parameters else ()
-    errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward, *bounds)
+    errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward, *a["bounds"])
     component_losses = (batch.weights * errors).mean(1)
     loss = (a["xi"] * component_losses).sum()
     a["optimizer"].zero_grad()

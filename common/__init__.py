@@ -1,7 +1,7 @@
 """What the four MaPER scripts share: the sum tree, the replay buffer on it, the dynamic loss weights."""
 
-from common.buffer import IS_WEIGHT_NORMS, Batch, ReplayBuffer, importance_weights
+from common.buffer import Batch, ReplayBuffer, importance_weights
 from common.loss_weights import DynamicLossWeights
 from common.sum_tree import SumTree
 
-__all__ = ["IS_WEIGHT_NORMS", "Batch", "DynamicLossWeights", "ReplayBuffer", "SumTree", "importance_weights"]
+__all__ = ["Batch", "DynamicLossWeights", "ReplayBuffer", "SumTree", "importance_weights"]

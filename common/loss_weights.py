@@ -40,7 +40,7 @@ class DynamicLossWeights:
         self.temperature, self.dynamic, self.cap_scales, self.ema = temperature, dynamic, cap_scales, ema
         self.initial_scales = np.ones(num_components)  # s_k from window 0
         self.scales = np.ones(num_components)  # s_k in use
-        self.log_gradient_ratio = None  # running mean of log(g_Q / g_k), with cap_scales
+        self.log_gradient_ratio = np.full(num_components, np.nan)  # running mean of log(g_Q / g_k); NaN: none yet
         self.lambdas = np.ones(num_components)  # DWA factors
         self.previous = None  # L_k of the last finished window
         self.windows = 0  # finished windows
@@ -61,12 +61,9 @@ class DynamicLossWeights:
         norms = np.asarray(norms, dtype=np.float64)
         ratio = np.log(_safe_ratio(np.full_like(norms, norms[0]), norms))
         defined = np.isfinite(norms) & (norms > 0) & np.isfinite(norms[0]) & (norms[0] > 0)
-        if self.log_gradient_ratio is None:
-            self.log_gradient_ratio = np.where(defined, ratio, np.nan)
-        else:
-            old = self.log_gradient_ratio
-            mixed = np.where(np.isnan(old), ratio, self.ema * old + (1 - self.ema) * ratio)
-            self.log_gradient_ratio = np.where(defined, mixed, old)
+        old = self.log_gradient_ratio
+        mixed = np.where(np.isnan(old), ratio, self.ema * old + (1 - self.ema) * ratio)
+        self.log_gradient_ratio = np.where(defined, mixed, old)
 
     def end_window(self) -> np.ndarray:
         """Close the window: its mean losses give the scales (window 0; later windows cap them with
@@ -82,7 +79,7 @@ class DynamicLossWeights:
                 self.initial_scales[0] = 1.0
                 self.scales = self.initial_scales.copy()
             else:  # DWA for the next window, from the ratio of the last two windows
-                if self.cap_scales and self.log_gradient_ratio is not None:  # gradients no larger than Q's
+                if self.cap_scales:  # gradients no larger than Q's; no observation yet caps nothing
                     cap = np.exp(np.nan_to_num(self.log_gradient_ratio, nan=np.inf))
                     self.scales = np.minimum(self.initial_scales, cap)
                     self.scales[0] = 1.0
