@@ -74,8 +74,8 @@ class Args:
     """hidden layers of actor and critics"""
     autotune: bool = True
     """learn the entropy temperature alpha towards --target-entropy"""
-    alpha: float = 0.2
-    """initial (with --autotune) or fixed entropy temperature"""
+    alpha: float = 1.0
+    """initial (with --autotune) or fixed entropy temperature (1: MBPO's softlearning starts log alpha at 0)"""
     target_entropy: Optional[float] = None
     """entropy target of the temperature (default MBPO's per env: Hopper -1, Walker2d -3, HalfCheetah -3, Ant -4, Humanoid -2; else -dim(A))"""
 
@@ -330,7 +330,7 @@ class Actor(nn.Module):
         return mean, log_std
 
     def get_action(self, obs):
-        """A sampled action, its log-probability (B,), and the deterministic action for evaluation."""
+        """A sampled action and its log-probability (B,)."""
         mean, log_std = self(obs)
         std = log_std.exp()
         u = mean + std * torch.randn_like(mean)  # reparameterised sample
@@ -339,7 +339,12 @@ class Actor(nn.Module):
         # log N(u; mean, std) minus the log-Jacobian of the squashing and the rescaling
         log_prob = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(1)
         log_prob = log_prob - torch.log(self.action_scale * (1 - y.pow(2)) + 1e-6).sum(1)
-        return action, log_prob, torch.tanh(mean) * self.action_scale + self.action_bias
+        return action, log_prob
+
+    def mean_action(self, obs):
+        """The deterministic action tanh(mu(s)), for evaluation: no random draw, so evaluating leaves
+        the training run's random stream untouched."""
+        return torch.tanh(self(obs)[0]) * self.action_scale + self.action_bias
 
 
 class Ensemble(nn.Module):
@@ -469,7 +474,7 @@ def rollout(model: Ensemble, elites, actor, rb: ReplayBuffer, pool: ReplayBuffer
     obs = rb.obs[torch.randint(len(rb), (num,), generator=gen).to(rb.device)]
     stored = 0
     for _ in range(h):
-        actions, _, _ = actor.get_action(obs)
+        actions, _ = actor.get_action(obs)
         rewards, next_obs = model_step(model, elites, obs, actions)
         done = terminal_fn(next_obs)
         pool.add(obs, next_obs, actions, rewards, done)
@@ -517,7 +522,7 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
     q1, r1, s1 = qf1(batch.obs, batch.actions)
     q2, r2, s2 = qf2(batch.obs, batch.actions)
     with torch.no_grad():
-        next_actions, next_log_pi, _ = actor.get_action(batch.next_obs)
+        next_actions, next_log_pi = actor.get_action(batch.next_obs)
         q1_next, _, _ = qf1_target(batch.next_obs, next_actions)
         q2_next, _, _ = qf2_target(batch.next_obs, next_actions)
         v_next = torch.min(q1_next, q2_next) - alpha * next_log_pi  # soft value of s'
@@ -553,7 +558,7 @@ def evaluate(actor, env, episodes: int, seed: int, device) -> list:
         done, total = False, 0.0
         while not done:
             with torch.no_grad():
-                _, _, action = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+                action = actor.mean_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
             total += float(reward)
             done = terminated or truncated
@@ -671,7 +676,7 @@ if __name__ == "__main__":
 
         if learning:
             with torch.no_grad():
-                action, _, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+                action, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
             action = action[0].cpu().numpy()
         else:
             action = env.action_space.sample()
@@ -705,7 +710,7 @@ if __name__ == "__main__":
                 # actor and temperature, importance-weighted too (Algorithm 1, line 8)
                 qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
                 qf2.requires_grad_(False)
-                pi, log_pi, _ = actor.get_action(batch.obs)
+                pi, log_pi = actor.get_action(batch.obs)
                 q1_pi, _, _ = qf1(batch.obs, pi)
                 q2_pi, _, _ = qf2(batch.obs, pi)
                 actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()

@@ -138,6 +138,9 @@ def check_args(args: Args):
              "--target-network-frequency, --loss-window, --hidden-size and --model-hidden-size must all be positive")
     if args.buffer_size < args.n_step + HISTORY + 2:
         fail(f"--buffer-size {args.buffer_size} cannot hold one {args.n_step}-step transition and its frames")
+    if args.total_timesteps // args.train_frequency * args.train_frequency <= args.learning_starts:
+        fail(f"no gradient step would run: --learning-starts {args.learning_starts} leaves no multiple of "
+             f"--train-frequency {args.train_frequency} before --total-timesteps {args.total_timesteps}")
     if args.learning_starts < args.n_step + 1:
         fail(f"--learning-starts {args.learning_starts} must exceed --n-step {args.n_step}: "
              "the first sample needs a finished n-step window")

@@ -116,6 +116,11 @@ def check_args(args: Args):
         fail("--learning-starts must be >= 0, --gradient-steps and --loss-window >= 1")
     if args.train_frequency < 1 or args.train_frequency % args.num_envs:
         fail(f"--train-frequency {args.train_frequency} must be a positive multiple of --num-envs {args.num_envs}")
+    last_step = -(-args.total_timesteps // args.num_envs) * args.num_envs
+    if last_step // args.train_frequency * args.train_frequency <= args.learning_starts:
+        fail(f"no gradient step would run: the first burst comes at the first multiple of --train-frequency "
+             f"{args.train_frequency} after --learning-starts {args.learning_starts}, beyond --total-timesteps "
+             f"{args.total_timesteps}")
     if not (0 <= args.gamma <= 1 and 0 < args.tau <= 1 and args.learning_rate > 0):
         fail("need 0 <= --gamma <= 1, 0 < --tau <= 1 and --learning-rate > 0")
     if not args.hidden_sizes or min(args.hidden_sizes) < 1:
@@ -229,7 +234,7 @@ class Actor(nn.Module):
         return mean, log_std
 
     def get_action(self, obs):
-        """A sampled action, its log-probability (B,), and the deterministic action for evaluation."""
+        """A sampled action and its log-probability (B,)."""
         mean, log_std = self(obs)
         std = log_std.exp()
         u = mean + std * torch.randn_like(mean)  # reparameterised sample
@@ -238,7 +243,12 @@ class Actor(nn.Module):
         # log N(u; mean, std) minus the log-Jacobian of the squashing and the rescaling
         log_prob = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(1)
         log_prob = log_prob - torch.log(self.action_scale * (1 - y.pow(2)) + 1e-6).sum(1)
-        return action, log_prob, torch.tanh(mean) * self.action_scale + self.action_bias
+        return action, log_prob
+
+    def mean_action(self, obs):
+        """The deterministic action tanh(mu(s)), for evaluation: no random draw, so evaluating leaves
+        the training run's random stream untouched."""
+        return torch.tanh(self(obs)[0]) * self.action_scale + self.action_bias
 
 
 def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: float, td_reward: str):
@@ -251,7 +261,7 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
     q1, r1, s1 = qf1(batch.obs, batch.actions)
     q2, r2, s2 = qf2(batch.obs, batch.actions)
     with torch.no_grad():
-        next_actions, next_log_pi, _ = actor.get_action(batch.next_obs)
+        next_actions, next_log_pi = actor.get_action(batch.next_obs)
         q1_next, _, _ = qf1_target(batch.next_obs, next_actions)
         q2_next, _, _ = qf2_target(batch.next_obs, next_actions)
         v_next = torch.min(q1_next, q2_next) - alpha * next_log_pi  # soft value of s'
@@ -287,7 +297,7 @@ def evaluate(actor, env, episodes: int, seed: int, device) -> list:
         done, total = False, 0.0
         while not done:
             with torch.no_grad():
-                _, _, action = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+                action = actor.mean_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
             total += float(reward)
             done = terminated or truncated
@@ -372,7 +382,7 @@ if __name__ == "__main__":
             actions = envs.action_space.sample()
         else:
             with torch.no_grad():
-                actions, _, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device))
+                actions, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device))
             actions = actions.cpu().numpy()
 
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
@@ -406,7 +416,7 @@ if __name__ == "__main__":
                 # actor and temperature, importance-weighted too (Algorithm 1, line 8)
                 qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
                 qf2.requires_grad_(False)
-                pi, log_pi, _ = actor.get_action(batch.obs)
+                pi, log_pi = actor.get_action(batch.obs)
                 q1_pi, _, _ = qf1(batch.obs, pi)
                 q2_pi, _, _ = qf2(batch.obs, pi)
                 actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()

@@ -120,6 +120,11 @@ def check_args(args: Args):
         fail("--learning-starts must be >= 0, --gradient-steps and --loss-window >= 1")
     if args.train_frequency < 1 or args.train_frequency % args.num_envs:
         fail(f"--train-frequency {args.train_frequency} must be a positive multiple of --num-envs {args.num_envs}")
+    last_step = -(-args.total_timesteps // args.num_envs) * args.num_envs
+    if last_step // args.train_frequency * args.train_frequency <= args.learning_starts:
+        fail(f"no gradient step would run: the first burst comes at the first multiple of --train-frequency "
+             f"{args.train_frequency} after --learning-starts {args.learning_starts}, beyond --total-timesteps "
+             f"{args.total_timesteps}")
     if not (0 <= args.gamma <= 1 and 0 < args.tau <= 1 and args.learning_rate > 0):
         fail("need 0 <= --gamma <= 1, 0 < --tau <= 1 and --learning-rate > 0")
     if not args.hidden_sizes or min(args.hidden_sizes) < 1:

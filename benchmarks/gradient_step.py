@@ -89,7 +89,7 @@ def gradient_step(m, script: str, a: dict, batch_size: int):
     else:
         qf1.requires_grad_(False)
         qf2.requires_grad_(False)
-        pi, log_pi, _ = a["actor"].get_action(batch.obs)
+        pi, log_pi = a["actor"].get_action(batch.obs)[:2]  # [:2]: older checkouts return 3
         actor_loss = (w * (alpha * log_pi - torch.min(qf1(batch.obs, pi)[0], qf2(batch.obs, pi)[0]))).mean()
         a["actor_opt"].zero_grad()
         actor_loss.backward()

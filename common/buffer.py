@@ -137,6 +137,10 @@ class ReplayBuffer:
                 f"{sigma[bad][:3].tolist()} at slots {np.asarray(indices)[bad][:3].tolist()}: the "
                 "critic's errors are no longer finite (it has diverged); try a lower --learning-rate"
             )
+        indices = np.asarray(indices, dtype=np.int64)
+        if indices.size and (indices.min() < 0 or indices.max() >= self.size):
+            raise IndexError(f"buffer slots must lie in [0, {self.size}) (the filled ones), got "
+                             f"{indices[(indices < 0) | (indices >= self.size)][:3].tolist()}")
         raw = sigma + self.eps
         self.max_sigma = max(self.max_sigma, float(raw.max()))
         self.tree.update(indices, raw**self.alpha)

@@ -29,8 +29,15 @@ class SumTree:
     def min(self) -> float:
         return float(self.mins[1])
 
+    def _check(self, indices: np.ndarray) -> None:
+        if indices.size and (indices.min() < 0 or indices.max() >= self.size):
+            bad = indices[(indices < 0) | (indices >= self.size)]
+            raise IndexError(f"sum-tree indices must lie in [0, {self.size}), got {bad[:3].tolist()}")
+
     def __getitem__(self, indices) -> np.ndarray:
-        return self.sums[self.capacity + np.asarray(indices)]
+        indices = np.asarray(indices, dtype=np.int64)
+        self._check(indices)
+        return self.sums[self.capacity + indices]
 
     def update(self, indices: np.ndarray, priorities: np.ndarray) -> None:
         """Set p[indices] = priorities and repair every ancestor.
@@ -44,6 +51,9 @@ class SumTree:
         priorities = np.asarray(priorities, dtype=np.float64)
         if indices.size == 0:
             return
+        self._check(indices)  # a negative index would write an inner node, one >= size an unused leaf
+        if priorities.shape != indices.shape:
+            raise ValueError(f"{indices.size} indices but {priorities.size} priorities")
         # keep the last occurrence of each index (np.unique on the reversed array finds it first)
         unique, first_in_reversed = np.unique(indices[::-1], return_index=True)
         nodes = unique + self.capacity

@@ -56,6 +56,16 @@ def test_same_seed_gives_the_same_returns(tmp_path):
     assert returns[0] == returns[1]
 
 
+def test_evaluating_does_not_change_the_training_run(tmp_path):
+    logged = []
+    for name, evals in (("with", "1"), ("without", "0")):
+        run_script("maper_mbpo.py", tmp_path, *SMOKE, "--run-name", name, "--eval-episodes", evals)
+        logged.append(scalars(tmp_path / "runs" / name))
+    assert len(logged[0]["eval/episodic_return"]) == 2 and "eval/episodic_return" not in logged[1]
+    for key in ("charts/episodic_return", "losses/qf_loss", "losses/actor_loss", "losses/model_train_loss"):
+        assert logged[0][key] == logged[1][key], key
+
+
 def test_model_loss_is_the_gaussian_nll():
     torch.manual_seed(0)
     model = mbpo.Ensemble(3, 2, (8,), 4)

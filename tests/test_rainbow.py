@@ -203,6 +203,7 @@ def test_same_seed_gives_the_same_run(tmp_path):
     (["--env-id", "ALE/NoSuchGame-v5"], "unknown Atari id"),
     (["--replay", "maper", "--model-heads", "none"], "needs at least one model head"),
     (["--learning-starts", "3"], "must exceed --n-step"),
+    (["--learning-starts", "300"], "no gradient step would run"),
     (["--td-reward", "model", "--model-heads", "transition"], "needs the reward head"),
     (["--v-min", "5", "--v-max", "-5"], "--v-min < --v-max"),
 ])

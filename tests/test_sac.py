@@ -41,7 +41,7 @@ class Stub:
         return tuple(self.outputs)
 
     def get_action(self, obs):
-        return torch.zeros(len(obs), 1), self.outputs[0], None
+        return torch.zeros(len(obs), 1), self.outputs[0]
 
 
 def tiny_batch():

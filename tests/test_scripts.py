@@ -87,6 +87,17 @@ def test_same_seed_gives_the_same_returns(tmp_path, script):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
+def test_evaluating_does_not_change_the_training_run(tmp_path, script):
+    logged = []
+    for name, evals in (("with", "1"), ("without", "0")):  # with: evaluations at 300 and 600
+        run_script(script, tmp_path, *SMOKE, "--seed", "2", "--run-name", name, "--eval-episodes", evals)
+        logged.append(scalars(tmp_path / "runs" / name))
+    assert len(logged[0]["eval/episodic_return"]) == SMOKE_EVALS and "eval/episodic_return" not in logged[1]
+    for key in ("charts/episodic_return", "losses/qf_loss", "losses/actor_loss"):
+        assert logged[0][key] == logged[1][key], key
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
 def test_capture_video_records_the_first_episode_of_every_evaluation(tmp_path, script):
     run_script(script, tmp_path, "--env-id", "Pendulum-v1", "--total-timesteps", "400", "--learning-starts", "300",
                "--batch-size", "32", "--hidden-sizes", "16", "16", "--eval-frequency", "200", "--eval-episodes", "2",
@@ -104,6 +115,9 @@ BAD_INPUT = [
     (["--env-id", "Pendulum-v1", "--per-beta", "1.5"], "--per-beta must lie in [0, 1]"),
     (["--env-id", "Pendulum-v1", "--per-alpha", "-1"], "--per-alpha must be >= 0"),
     (["--env-id", "Pendulum-v1", "--train-frequency", "3", "--num-envs", "2"], "multiple of --num-envs"),
+    (["--env-id", "Pendulum-v1", "--total-timesteps", "1000", "--learning-starts", "1000"], "no gradient step would run"),
+    (["--env-id", "Pendulum-v1", "--total-timesteps", "1000", "--learning-starts", "900", "--train-frequency", "128"],
+     "no gradient step would run"),  # 896 is the last burst's step, before learning starts
 ]
 
 

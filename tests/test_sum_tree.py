@@ -167,3 +167,24 @@ def test_uniform_mode_has_the_same_interface():
     rb.update_priorities(batch.indices, np.full(32, np.nan))  # no priorities: nothing to check or store
     counts = np.bincount(np.concatenate([rb.sample(256).indices for _ in range(40)]), minlength=4)
     assert np.all(np.abs(counts / counts.sum() - 0.25) < 4 * np.sqrt(0.25 * 0.75 / counts.sum()))
+
+
+@pytest.mark.parametrize("index", [-1, 5, 7])  # -1 would write inner node 7; 5..7 are padding leaves of SumTree(5)
+def test_out_of_range_tree_indices_are_refused_and_nothing_is_written(index):
+    tree = SumTree(5)
+    tree.update(np.arange(5), np.ones(5))
+    before = tree.sums.copy()
+    with pytest.raises(IndexError, match=r"must lie in \[0, 5\)"):
+        tree.update(np.array([0, index]), np.array([3.0, 3.0]))
+    with pytest.raises(IndexError, match=r"must lie in \[0, 5\)"):
+        tree[[index]]
+    np.testing.assert_array_equal(tree.sums, before)
+    assert tree.total == 5.0
+
+
+def test_priorities_of_unfilled_buffer_slots_are_refused():
+    rb = ReplayBuffer(8, (2,), (1,), torch.device("cpu"), prioritized=True)
+    rb.add(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 1)), np.zeros(3), np.zeros(3))
+    with pytest.raises(IndexError, match=r"\[0, 3\)"):  # slot 3 is empty: it must never become sampleable
+        rb.update_priorities(np.array([3]), np.array([1.0]))
+    assert rb.tree[np.arange(3)].tolist() == [1.0, 1.0, 1.0] and rb.tree.total == 3.0
