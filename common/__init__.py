@@ -1,7 +1,10 @@
-"""What the four MaPER scripts share: the sum tree, the replay buffer on it, the dynamic loss weights."""
+"""What the four MaPER scripts share: the sum tree, the replay buffer on it, the dynamic loss weights,
+and checkpoints that resume a run."""
 
-from common.buffer import Batch, ReplayBuffer, importance_weights
+from common import checkpoint
+from common.buffer import Batch, InvalidPriorities, ReplayBuffer, importance_weights
 from common.loss_weights import DynamicLossWeights
 from common.sum_tree import SumTree
 
-__all__ = ["Batch", "DynamicLossWeights", "ReplayBuffer", "SumTree", "importance_weights"]
+__all__ = ["Batch", "DynamicLossWeights", "InvalidPriorities", "ReplayBuffer", "SumTree", "checkpoint",
+           "importance_weights"]

@@ -30,6 +30,10 @@ def importance_weights(priorities: np.ndarray, min_priority: float, beta: float,
     raise ValueError(f"unknown importance-weight normalisation {norm!r}; choose from {IS_WEIGHT_NORMS}")
 
 
+class InvalidPriorities(ValueError):
+    """A NaN, infinite or negative priority was handed back: the network has diverged."""
+
+
 class Batch(NamedTuple):
     obs: torch.Tensor
     actions: torch.Tensor
@@ -77,6 +81,36 @@ class ReplayBuffer:
 
     def __len__(self) -> int:
         return self.size
+
+    STORES = ("obs", "next_obs", "actions", "rewards", "terminations")
+
+    def state_dict(self) -> dict:
+        """The filled slots, the write position and the priorities, as tensors on the CPU (for a
+        checkpoint; the sampling generator's state is saved with the run's other random states)."""
+        state = dict(capacity=self.capacity, pos=self.pos, size=self.size,
+                     **{name: getattr(self, name)[: self.size].cpu() for name in self.STORES})
+        if self.prioritized:
+            state.update(sums=torch.from_numpy(self.tree.sums.copy()), mins=torch.from_numpy(self.tree.mins.copy()),
+                         max_sigma=self.max_sigma)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what `state_dict` saved into a buffer of the same capacity, shapes and kind."""
+        if state["capacity"] != self.capacity or ("sums" in state) != self.prioritized:
+            raise ValueError(f"a buffer of capacity {state['capacity']} ({'prioritised' if 'sums' in state else 'uniform'})"
+                             f" cannot be loaded into one of capacity {self.capacity} "
+                             f"({'prioritised' if self.prioritized else 'uniform'})")
+        n = state["size"]
+        for name in self.STORES:
+            store = getattr(self, name)
+            if state[name].shape[1:] != store.shape[1:]:
+                raise ValueError(f"saved {name} have shape {tuple(state[name].shape[1:])}, this buffer's "
+                                 f"{tuple(store.shape[1:])}")
+            store[:n] = state[name].to(self.device)
+        self.pos, self.size = state["pos"], n
+        if self.prioritized:
+            self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
+            self.max_sigma = state["max_sigma"]
 
     def add(self, obs, next_obs, actions, rewards, terminations) -> None:
         """Store n transitions at once (a vector-env step, or a batch of model rollouts): every argument
@@ -132,7 +166,7 @@ class ReplayBuffer:
         sigma = np.asarray(sigma, dtype=np.float64)
         bad = ~np.isfinite(sigma) | (sigma < 0)
         if bad.any():
-            raise ValueError(
+            raise InvalidPriorities(
                 f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), e.g. "
                 f"{sigma[bad][:3].tolist()} at slots {np.asarray(indices)[bad][:3].tolist()}: the "
                 "critic's errors are no longer finite (it has diverged); try a lower --learning-rate"

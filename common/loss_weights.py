@@ -20,6 +20,7 @@ At T = 50 the DWA factors stay within about 1% of 1 (ratios 0.5 / 1.5 / 1.0 give
 """
 
 import numpy as np
+import torch
 
 
 def _safe_ratio(numerator: np.ndarray, denominator: np.ndarray) -> np.ndarray:
@@ -45,6 +46,28 @@ class DynamicLossWeights:
         self.previous = None  # L_k of the last finished window
         self.windows = 0  # finished windows
         self.sum, self.steps = 0.0, 0  # the current window so far
+
+    def state_dict(self) -> dict:
+        """Everything the next windows depend on, for a checkpoint: arrays as float64 tensors, the current
+        window's running sum as it is (a tensor keeps its dtype, so a resumed window adds up bit for bit)."""
+        array = lambda x: None if x is None else torch.from_numpy(np.asarray(x, dtype=np.float64))  # noqa: E731
+        running = self.sum.detach().cpu() if torch.is_tensor(self.sum) else self.sum
+        return dict(initial_scales=array(self.initial_scales), scales=array(self.scales),
+                    log_gradient_ratio=array(self.log_gradient_ratio), lambdas=array(self.lambdas),
+                    previous=array(self.previous), windows=self.windows, steps=self.steps,
+                    sum=array(running) if isinstance(running, np.ndarray) else running,
+                    sum_is_array=isinstance(running, np.ndarray))
+
+    def load_state_dict(self, state: dict, device=None) -> None:
+        """Restore `state_dict`'s state; a running sum saved as a tensor goes back to `device`."""
+        if state["scales"].shape != self.scales.shape:
+            raise ValueError(f"saved loss weights have {state['scales'].numel()} components, these {self.scales.size}")
+        for name in ("initial_scales", "scales", "log_gradient_ratio", "lambdas"):
+            setattr(self, name, state[name].numpy())
+        self.previous = None if state["previous"] is None else state["previous"].numpy()
+        self.windows, self.steps = state["windows"], state["steps"]
+        running = state["sum"]
+        self.sum = running.numpy() if state["sum_is_array"] else running.to(device) if torch.is_tensor(running) else running
 
     @property
     def xi(self) -> np.ndarray:

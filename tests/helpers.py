@@ -1,5 +1,7 @@
 """What the script tests share: running a script, reading its TensorBoard scalars, a counting env."""
 
+import os
+import runpy
 import subprocess
 import sys
 
@@ -25,6 +27,20 @@ def run_script(script: str, cwd, *flags, check=True) -> subprocess.CompletedProc
     if check:
         assert result.returncode == 0, result.stderr[-3000:]
     return result
+
+
+def run_in_process(script: str, cwd, *flags):
+    """Run a script's main block in this process (so a test can patch what it uses), from `cwd`."""
+    old_argv, old_cwd = sys.argv, os.getcwd()
+    sys.argv = [script, *flags]
+    os.chdir(cwd)
+    try:
+        runpy.run_path(str(ROOT / script), run_name="__main__")
+    except SystemExit as e:
+        assert e.code in (None, 0), e.code
+    finally:
+        sys.argv = old_argv
+        os.chdir(old_cwd)
 
 
 def scalars(run_dir) -> dict:

@@ -1,0 +1,120 @@
+"""Checkpoints that resume a run: everything a training loop needs to go on, in one file.
+
+A checkpoint is a dict of tensors and plain Python values (no pickled objects), written to a temporary
+file and then renamed over the old one, so a crash while writing leaves the previous checkpoint whole;
+it loads with `torch.load(path, weights_only=True)`. Each script decides what goes in; this module
+holds the parts they share: random states, the atomic write, and the checks made before a resume.
+"""
+
+import os
+import random
+import signal
+from pathlib import Path
+
+import numpy as np
+import torch
+
+FORMAT = 1  # bump when the layout changes; older checkpoints are then refused
+RUN_CONTROL = {  # flags that may differ between a run and its resume: they do not change the algorithm
+    "total_timesteps", "epochs", "eval_frequency", "eval_episodes", "eval_max_steps", "checkpoint_frequency",
+    "save_buffer", "save_model", "resume", "track", "wandb_project_name", "wandb_entity", "capture_video", "cuda",
+    "run_name",
+}
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be resumed here; the message says why."""
+
+
+def rng_states(**generators: np.random.Generator) -> dict:
+    """The global random states (Python, numpy, torch on CPU and CUDA) and those of the named generators."""
+    legacy = np.random.get_state(legacy=False)
+    state = dict(python=random.getstate(), torch=torch.get_rng_state(),
+                 numpy=dict(legacy, state=dict(key=torch.from_numpy(legacy["state"]["key"].astype(np.int64)),
+                                               pos=int(legacy["state"]["pos"]))),
+                 generators={name: g.bit_generator.state for name, g in generators.items()})
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_states(state: dict, **generators: np.random.Generator) -> None:
+    """Restore what `rng_states` saved, into the global generators and the named ones."""
+    random.setstate((state["python"][0], tuple(state["python"][1]), state["python"][2]))
+    torch.set_rng_state(state["torch"])
+    legacy = state["numpy"]
+    np.random.set_state(dict(legacy, state=dict(key=legacy["state"]["key"].numpy().astype(np.uint32),
+                                                pos=legacy["state"]["pos"])))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    for name, g in generators.items():
+        g.bit_generator.state = state["generators"][name]
+
+
+def save(state: dict, path) -> None:
+    """Write `state` to `path` atomically: to path.tmp first, then renamed over path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(dict(state, format=FORMAT), tmp)
+    os.replace(tmp, path)
+
+
+def load(path, script: str, args: dict) -> dict:
+    """Read a checkpoint of `script` and check that it resumes the run `args` describes: the same
+    script, format and algorithm arguments (all but RUN_CONTROL). Raises CheckpointError."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"no checkpoint at {path}") from None
+    except Exception as e:
+        raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {str(e)[:200]})") from None
+    if not isinstance(state, dict) or "script" not in state or "args" not in state:
+        raise CheckpointError(f"{path} is not a checkpoint of these scripts")
+    if state["script"] != script:
+        raise CheckpointError(f"{path} is a checkpoint of {state['script']}, not of {script}")
+    if state.get("format") != FORMAT:
+        raise CheckpointError(f"{path} has checkpoint format {state.get('format')}; this {script} reads format {FORMAT}")
+    saved = state["args"]
+    differ = sorted(k for k in set(args) | set(saved) if k not in RUN_CONTROL and args.get(k) != saved.get(k))
+    if differ:
+        listed = ", ".join(f"--{k.replace('_', '-')} {saved.get(k)!r} (now {args.get(k)!r})" for k in differ[:6])
+        raise CheckpointError(f"{path} is from another run: it was made with {listed}; resume with the same flags")
+    return state
+
+
+def load_into(module_or_optimizer, state_dict, what: str) -> None:
+    """load_state_dict, with a CheckpointError naming `what` when shapes or keys do not match."""
+    try:
+        module_or_optimizer.load_state_dict(state_dict)
+    except (RuntimeError, ValueError, KeyError) as e:
+        raise CheckpointError(f"the checkpoint's {what} does not fit this run ({str(e).splitlines()[0][:200]})") from None
+
+
+class StopSignals:
+    """While active, SIGTERM and SIGINT (a pre-emption, Ctrl-C) only set `received` to the signal's
+    name: the training loop finishes its iteration, checkpoints and exits. A second signal stops at once."""
+
+    def __init__(self):
+        self.received = None
+        self._previous = {}
+
+    def _handle(self, signum, frame):
+        if self.received is not None:  # asked twice: stop now
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+        self.received = signal.Signals(signum).name
+
+    def __enter__(self):
+        for s in (signal.SIGTERM, signal.SIGINT):
+            self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        return False
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + signal.Signals[self.received].value

@@ -1,0 +1,162 @@
+"""Checkpoints and resumes: a resumed run goes on exactly, bad checkpoints are refused before anything
+runs, and a run stopped by SIGTERM leaves a checkpoint it can resume from."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+import common.checkpoint
+from conftest import ROOT
+from helpers import SMOKE, run_in_process, run_script, scalars
+
+SCRIPTS = ["maper_sac.py"]
+
+
+class FixedStartPendulum(PendulumEnv):
+    """Pendulum that always starts hanging still at the bottom: its episodes do not depend on a random
+    start, so a resumed run (which starts a fresh episode) sees exactly what the uninterrupted one saw."""
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = np.array([np.pi, 0.0])
+        return self._get_obs(), {}
+
+
+if "tests/FixedStartPendulum-v0" not in gym.registry:
+    gym.register("tests/FixedStartPendulum-v0", entry_point=FixedStartPendulum, max_episode_steps=200)
+
+# SMOKE on the fixed-start pendulum, loss windows of 15 steps (so one spans two bursts of 20), buffer saved
+FLAGS = [*SMOKE, "--env-id", "tests/FixedStartPendulum-v0", "--loss-window", "15", "--save-buffer", "--run-name", "r"]
+COMPARED = ("losses/qf_loss", "losses/actor_loss", "losses/td_error", "charts/xi_q", "charts/xi_r", "charts/beta",
+            "charts/episodic_return")
+
+
+def keep_checkpoints(monkeypatch, folder):
+    """Make common.checkpoint.save also keep a copy of every checkpoint, named by its iteration."""
+    save = common.checkpoint.save
+
+    def save_and_keep(state, path):
+        save(state, path)
+        shutil.copy(path, folder / f"at{state['iteration']}.pt")
+
+    monkeypatch.setattr(common.checkpoint, "save", save_and_keep)
+
+
+def flatten(x, prefix=""):
+    """A checkpoint as {path: leaf}, for an exact comparison."""
+    if isinstance(x, dict):
+        return {k: v for key, value in x.items() for k, v in flatten(value, f"{prefix}/{key}").items()}
+    if isinstance(x, (list, tuple)):
+        return {k: v for i, value in enumerate(x) for k, v in flatten(value, f"{prefix}/{i}").items()}
+    return {prefix: x}
+
+
+def assert_same_state(a: dict, b: dict, skip=()):
+    fa, fb = flatten(a), flatten(b)
+    assert fa.keys() == fb.keys()
+    for key in fa:
+        if any(s in key for s in skip):
+            continue
+        if isinstance(fa[key], torch.Tensor):
+            torch.testing.assert_close(fa[key], fb[key], rtol=0, atol=0, equal_nan=True, msg=key)
+        else:
+            assert fa[key] == fb[key], key
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_resumed_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypatch, script):
+    # the whole run, keeping its checkpoint at step 400 (an episode boundary: 200-step episodes)
+    (tmp_path / "a").mkdir()
+    keep_checkpoints(monkeypatch, tmp_path)
+    run_in_process(script, tmp_path / "a", *FLAGS, "--checkpoint-frequency", "400")
+    monkeypatch.undo()
+    # the same run resumed from step 400, elsewhere
+    (tmp_path / "b").mkdir()
+    run_in_process(script, tmp_path / "b", *FLAGS, "--checkpoint-frequency", "400", "--resume", str(tmp_path / "at400.pt"))
+    whole, resumed = scalars(tmp_path / "a" / "runs" / "r"), scalars(tmp_path / "b" / "runs" / "r")
+    for key in COMPARED:
+        after = whole[key][-len(resumed[key]):]  # what the whole run logged after step 400
+        assert len(resumed[key]) > 0 and resumed[key] == after, key
+    assert len(resumed["losses/qf_loss"]) == 5  # 100 gradient steps after step 400: windows 27..31 end there
+    final_whole = torch.load(tmp_path / "a" / "runs" / "r" / f"{script[:-3]}.pt", weights_only=True)
+    final_resumed = torch.load(tmp_path / "b" / "runs" / "r" / f"{script[:-3]}.pt", weights_only=True)
+    assert_same_state(final_whole, final_resumed, skip=("train_seconds", "/resume"))
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_resuming_restores_the_saved_state_exactly(tmp_path, monkeypatch, script):
+    (tmp_path / "a").mkdir()
+    keep_checkpoints(monkeypatch, tmp_path)
+    run_in_process(script, tmp_path / "a", *FLAGS, "--total-timesteps", "450", "--checkpoint-frequency", "450")
+    saved = torch.load(tmp_path / "at450.pt", weights_only=True)
+    assert saved["buffer"]["size"] == 450 and saved["iteration"] == 450
+    # resumed at its end: nothing runs but the final evaluation (which changes nothing), then it saves again
+    run_in_process(script, tmp_path / "a", *FLAGS, "--total-timesteps", "450", "--save-model", "--resume",
+                   str(tmp_path / "at450.pt"))
+    again = torch.load(tmp_path / "at450.pt", weights_only=True)
+    assert_same_state(saved, again, skip=("/args/", "last_eval_step"))  # args: the run-control flags differ
+    assert again["last_eval_step"] == 450  # the final evaluation ran
+
+
+def checkpoint_of(script, tmp_path, *flags):
+    run_script(script, tmp_path, *SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--run-name", "c",
+               "--save-model", *flags)
+    return tmp_path / "runs" / "c" / f"{script[:-3]}.pt"
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
+    good = checkpoint_of(script, tmp_path)
+    state = torch.load(good, weights_only=True)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    other_script = tmp_path / "td3.pt"
+    torch.save(dict(state, script="maper_td3.py"), other_script)
+    other_shapes = tmp_path / "shapes.pt"
+    torch.save(dict(state, actor={k: v[:1] for k, v in state["actor"].items()}), other_shapes)
+    cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], "is a checkpoint of maper_td3.py"),
+             (other_shapes, [], "checkpoint's actor does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
+             (good, ["--env-id", "MountainCarContinuous-v0"], "--env-id 'Pendulum-v1' (now 'MountainCarContinuous-v0')"),
+             (good, ["--learning-rate", "0.01"], "--learning-rate")]
+    for i, (path, flags, message) in enumerate(cases):
+        cwd = tmp_path / f"case{i}"
+        cwd.mkdir()
+        result = run_script(script, cwd, *SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--save-model",
+                            "--resume", str(path), *flags, check=False)
+        assert result.returncode == 1 and message in result.stderr, (message, result.stderr[-1500:])
+        assert not (cwd / "runs").exists()  # nothing was started or written
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_sigterm_writes_a_checkpoint_that_resumes(tmp_path, script):
+    flags = [*SMOKE, "--total-timesteps", "100000", "--eval-episodes", "0", "--run-name", "t", "--checkpoint-frequency",
+             "100", "--save-buffer"]
+    path = tmp_path / "runs" / "t" / f"{script[:-3]}.pt"
+    process = subprocess.Popen([sys.executable, str(ROOT / script), *flags], cwd=tmp_path, stderr=subprocess.PIPE,
+                               text=True, env=dict(os.environ, TQDM_DISABLE="1"))
+    deadline = time.time() + 120
+    while time.time() < deadline and not (path.exists() and torch.load(path, weights_only=True)["iteration"] >= 300):
+        time.sleep(0.5)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 128 + signal.SIGTERM, stderr[-1500:]
+    lines = [line for line in stderr.splitlines() if script in line]
+    assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and f"--resume runs/t/{script[:-3]}.pt" in lines[0]
+    assert "Traceback" not in stderr
+    stopped_at = torch.load(path, weights_only=True)["iteration"]
+    assert 300 <= stopped_at < 100000
+    logged = scalars(tmp_path / "runs" / "t")  # the writer was closed: every window up to the stop is there
+    assert len(logged["losses/qf_loss"]) == 2 * ((stopped_at // 50) - 4)  # two windows of 10 per burst after step 200
+    run_script(script, tmp_path, *flags, "--total-timesteps", str(stopped_at + 100), "--resume", str(path))
+    resumed = torch.load(path, weights_only=True)
+    assert resumed["iteration"] == stopped_at + 100
+    assert resumed["q_optimizer"]["state"][0]["step"] == 20 * ((stopped_at + 100) // 50 - 4)
