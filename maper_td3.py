@@ -17,7 +17,7 @@ import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from common import DynamicLossWeights, ReplayBuffer
+from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint
 
 
 @dataclass
@@ -41,7 +41,17 @@ class Args:
     capture_video: bool = False
     """record the first episode of every evaluation to videos/{run_name}"""
     save_model: bool = False
-    """write the networks and the arguments to runs/{run_name}/{exp_name}.pt at the end"""
+    """write a checkpoint (every network, optimizer and counter, the loss weights, the random states) to
+    runs/{run_name}/{exp_name}.pt at the end"""
+    checkpoint_frequency: int = 0
+    """env steps between checkpoints to runs/{run_name}/{exp_name}.pt, each replacing the last (0: none). With
+    checkpoints on (this or --save-model) one is also written at the end, after an error and on SIGTERM/SIGINT"""
+    save_buffer: bool = False
+    """put the replay buffer into the checkpoints too, so that a resumed run goes on exactly (large: ~0.4 GB for
+    HumanoidBulletEnv-v0 at 1e6 transitions); without it a resumed run refills the buffer before learning again"""
+    resume: Optional[str] = None
+    """continue the run saved in this checkpoint, in its own run folder; give the run's flags again
+    (only run-control flags such as --total-timesteps or --eval-frequency may change)"""
 
     # Algorithm: TD3 (Fujimoto et al. 2018) with the paper's Table B.1 settings
     env_id: str = "HumanoidBulletEnv-v0"
@@ -142,6 +152,10 @@ def check_args(args: Args):
         fail("--eval-frequency and --eval-episodes must be >= 0")
     if args.policy_frequency < 1 or min(args.exploration_noise, args.policy_noise, args.noise_clip) < 0:
         fail("--policy-frequency must be >= 1 and the noise settings >= 0")
+    if args.checkpoint_frequency < 0:
+        fail(f"--checkpoint-frequency must be >= 0 (0: no periodic checkpoints), got {args.checkpoint_frequency}")
+    if args.save_buffer and not (args.save_model or args.checkpoint_frequency):
+        fail("--save-buffer needs checkpoints: add --save-model or --checkpoint-frequency N")
 
 
 def check_env(env_id: str):
@@ -296,12 +310,23 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     check_args(args)
     check_env(args.env_id)
+    resumed = None
+    if args.resume:  # refused here, before anything runs, if it is not this run's
+        try:
+            resumed = checkpoint.load(args.resume, "maper_td3.py", asdict(args))
+        except checkpoint.CheckpointError as e:
+            fail(str(e))
+        if args.run_name not in (None, resumed["run_name"]):
+            fail(f"--resume {args.resume} continues run {resumed['run_name']!r}, not --run-name {args.run_name!r}")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_name = resumed["run_name"] if resumed else (
+        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
+    checkpointing = args.save_model or args.checkpoint_frequency > 0
 
     envs = make_envs(args.env_id, args.num_envs)
     envs.action_space.seed(args.seed)
@@ -314,14 +339,6 @@ if __name__ == "__main__":
             fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
         eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
                                             episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
-
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(f"runs/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))
 
@@ -351,111 +368,177 @@ if __name__ == "__main__":
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
     stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
     window_stats = torch.zeros(len(stats_names), device=device)
+    modules = dict(actor=actor, actor_target=actor_target, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target,
+                   q_optimizer=q_optimizer, actor_optimizer=actor_optimizer)
+    actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
 
-    start_time, learning_start_time, learning_start_step = time.time(), None, 0
-    obs, _ = envs.reset(seed=args.seed)
+    def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
+        return dict(buffer=rb.rng, action_space=envs.action_space.np_random,
+                    **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)})
+
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
     train_every = args.train_frequency // args.num_envs
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    last_eval_step = None
-    progress = tqdm(total=iterations * args.num_envs, unit="step", mininterval=2.0, disable=None)
-    global_step, critic_updates, train_seconds = 0, 0, 0.0
-    actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
-    for iteration in range(1, iterations + 1):
-        global_step += args.num_envs
-        if global_step <= args.learning_starts:
-            actions = envs.action_space.sample()
-        else:
-            with torch.no_grad():
-                actions = actor(torch.as_tensor(obs, dtype=torch.float32, device=device))
-                actions += torch.randn_like(actions) * args.exploration_noise * actor.action_scale
-            actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
+    start_iteration, critic_updates, train_seconds, last_eval_step, learning_starts = 0, 0, 0.0, None, args.learning_starts
+    if resumed:  # everything the loop depends on, as it was after iteration `start_iteration`
+        try:
+            for name, module in modules.items():
+                checkpoint.load_into(module, resumed[name], name)
+            loss_weights.load_state_dict(resumed["loss_weights"], device)
+            if resumed["buffer"] is not None:
+                checkpoint.load_into(rb, resumed["buffer"], "replay buffer")
+        except checkpoint.CheckpointError as e:
+            fail(f"--resume {args.resume}: {e}")
+        xi, window_stats = resumed["xi"].to(device), resumed["window_stats"].to(device)
+        actor_loss = resumed["actor_loss"].to(device)
+        start_iteration, critic_updates, train_seconds = resumed["iteration"], resumed["critic_updates"], resumed["train_seconds"]
+        last_eval_step = resumed["last_eval_step"]
+        next_eval = (start_iteration * args.num_envs // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
+        if resumed["buffer"] is None:  # an empty buffer: collect as many transitions as at the start, with the policy
+            learning_starts = start_iteration * args.num_envs + args.learning_starts
 
-        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-        if "episode" in infos:
-            for i in np.flatnonzero(infos["_episode"]):
-                writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
-                writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
-                progress.set_postfix(episodic_return=f"{infos['episode']['r'][i]:.1f}", refresh=False)
-        # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
-        # step bootstraps, a terminal one does not, and no stored transition spans two episodes
-        rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
-        obs = next_obs
+    def save_checkpoint(iteration: int):
+        """Everything the loop needs to go on after `iteration` (README: Checkpoints)."""
+        state = {name: module.state_dict() for name, module in modules.items()}
+        checkpoint.save(dict(state, script="maper_td3.py", args=asdict(args), run_name=run_name, iteration=iteration,
+                             loss_weights=loss_weights.state_dict(),
+                             critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
+                             actor_loss=actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
+                             rng=checkpoint.rng_states(**generators()), buffer=rb.state_dict() if args.save_buffer else None),
+                        checkpoint_path)
 
-        if global_step > args.learning_starts and iteration % train_every == 0:
-            if learning_start_time is None:
-                learning_start_time, learning_start_step = time.time(), global_step
-            burst_start = time.time()
-            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
-            for _ in range(args.gradient_steps):
-                batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                w = batch.weights
-                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
-                                                           args.gamma, args.td_reward, args.policy_noise, args.noise_clip)
-                component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
-                qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                q_optimizer.zero_grad()
-                qf_loss.backward()
-                q_optimizer.step()
-                critic_updates += 1
+    if args.track:
+        import wandb
 
-                # delayed policy update: the actor and all targets every `policy_frequency` critic
-                # updates; the actor's loss is importance-weighted too (Algorithm 1, line 8)
-                if critic_updates % args.policy_frequency == 0:
-                    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                    q1_pi, _, _ = qf1(batch.obs, actor(batch.obs))
-                    actor_loss = -(w * q1_pi).mean()
-                    actor_optimizer.zero_grad()
-                    actor_loss.backward()
-                    actor_optimizer.step()
-                    qf1.requires_grad_(True)
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    # a resumed run drops whatever its earlier run logged after the checkpoint
+    writer = SummaryWriter(f"runs/{run_name}", purge_step=start_iteration * args.num_envs + 1 if resumed else None)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+
+    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    obs, _ = envs.reset(seed=None if resumed else args.seed)
+    if resumed:  # a fresh episode (README: Checkpoints), then every random state as saved
+        checkpoint.set_rng_states(resumed["rng"], **generators())
+    global_step, iteration = start_iteration * args.num_envs, start_iteration
+    progress = tqdm(total=iterations * args.num_envs, initial=global_step, unit="step", mininterval=2.0, disable=None)
+    with checkpoint.StopSignals() as stop:
+        try:
+            for iteration in range(start_iteration + 1, iterations + 1):
+                global_step += args.num_envs
+                if global_step <= args.learning_starts:
+                    actions = envs.action_space.sample()
+                else:
                     with torch.no_grad():
-                        for p, tp in zip(online_params, target_params):
-                            tp.lerp_(p, args.tau)
+                        actions = actor(torch.as_tensor(obs, dtype=torch.float32, device=device))
+                        actions += torch.randn_like(actions) * args.exploration_noise * actor.action_scale
+                    actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
 
-                with torch.no_grad():
-                    # Algorithm 1, line 9: new priorities of the sampled transitions
-                    if args.replay != "uniform":
-                        rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay))
-                    loss_weights.add(component_losses)
-                    window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
-                        torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),
-                        squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+                next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+                if "episode" in infos:
+                    for i in np.flatnonzero(infos["_episode"]):
+                        writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                        writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
+                        progress.set_postfix(episodic_return=f"{infos['episode']['r'][i]:.1f}", refresh=False)
+                # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
+                # step bootstraps, a terminal one does not, and no stored transition spans two episodes
+                rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+                obs = next_obs
 
-                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                    xi_values = loss_weights.end_window()
-                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                    for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
-                        writer.add_scalar(name, value, global_step)
-                    for c, value in zip(components, xi_values):
-                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                    writer.add_scalar("charts/beta", beta, global_step)
-                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                    writer.add_scalar("charts/SPS", sps, global_step)
-                    # the same for gradient steps alone (sampling and priority updates included); the
-                    # read-back of the window's losses above has waited for the device
-                    gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
-                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                    window_stats.zero_()
-            train_seconds += time.time() - burst_start
+                if global_step > learning_starts and iteration % train_every == 0:
+                    if learning_start_time is None:
+                        learning_start_time, learning_start_step = time.time(), global_step
+                    burst_start = time.time()
+                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                    for _ in range(args.gradient_steps):
+                        batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
+                        w = batch.weights
+                        delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
+                                                                   args.gamma, args.td_reward, args.policy_noise,
+                                                                   args.noise_clip)
+                        component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                        qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                        q_optimizer.zero_grad()
+                        qf_loss.backward()
+                        q_optimizer.step()
+                        critic_updates += 1
 
-        if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-            returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
-            writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
-            next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
-        progress.update(args.num_envs)
-    progress.close()
+                        # delayed policy update: the actor and all targets every `policy_frequency` critic
+                        # updates; the actor's loss is importance-weighted too (Algorithm 1, line 8)
+                        if critic_updates % args.policy_frequency == 0:
+                            qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                            q1_pi, _, _ = qf1(batch.obs, actor(batch.obs))
+                            actor_loss = -(w * q1_pi).mean()
+                            actor_optimizer.zero_grad()
+                            actor_loss.backward()
+                            actor_optimizer.step()
+                            qf1.requires_grad_(True)
+                            with torch.no_grad():
+                                for p, tp in zip(online_params, target_params):
+                                    tp.lerp_(p, args.tau)
 
-    if args.eval_episodes > 0 and last_eval_step != global_step:
-        returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
-        writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
-    if args.save_model:
-        path = f"runs/{run_name}/{args.exp_name}.pt"
-        torch.save({"actor": actor.state_dict(), "qf1": qf1.state_dict(), "qf2": qf2.state_dict(),
-                    "actor_optimizer": actor_optimizer.state_dict(), "q_optimizer": q_optimizer.state_dict(),
-                    "args": asdict(args)}, path)
-        print(f"model saved to {path}", file=sys.stderr)
+                        with torch.no_grad():
+                            # Algorithm 1, line 9: new priorities of the sampled transitions
+                            if args.replay != "uniform":
+                                rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay))
+                            loss_weights.add(component_losses)
+                            window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
+                                torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),
+                                squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+
+                        if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                            xi_values = loss_weights.end_window()
+                            xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                            for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                                writer.add_scalar(name, value, global_step)
+                            for c, value in zip(components, xi_values):
+                                writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                            writer.add_scalar("charts/beta", beta, global_step)
+                            sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                            writer.add_scalar("charts/SPS", sps, global_step)
+                            # the same for gradient steps alone (sampling and priority updates included); the
+                            # read-back of the window's losses above has waited for the device
+                            gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
+                            writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
+                            window_stats.zero_()
+                    train_seconds += time.time() - burst_start
+
+                if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
+                    returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
+                    writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+                    next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+                progress.update(args.num_envs)
+                if args.checkpoint_frequency and global_step % args.checkpoint_frequency < args.num_envs:
+                    save_checkpoint(iteration)
+                if stop.received:
+                    break
+            progress.close()
+            if stop.received:
+                if checkpointing:
+                    save_checkpoint(iteration)
+                raise SystemExit(stop.exit_code)
+
+            if args.eval_episodes > 0 and last_eval_step != global_step:
+                returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
+                writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+                last_eval_step = global_step
+            if checkpointing:
+                save_checkpoint(iteration)
+                print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
+        except (Exception, KeyboardInterrupt) as e:  # the state as it is, for a look or a --resume
+            if checkpointing:
+                save_checkpoint(iteration - 1)
+            where = f"maper_td3.py: stopped at step {global_step}" + (f", checkpoint in {checkpoint_path}" if checkpointing else "")
+            if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
+                raise SystemExit(f"{where}: {e}") from None
+            print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
+            raise
+        finally:
+            writer.close()
+            envs.close()
+            eval_env.close()
+            if stop.received:
+                print(f"maper_td3.py: stopped by {stop.received} at step {global_step}"
+                      + (f"; resume with --resume {checkpoint_path}" if checkpointing else " (no checkpoint: "
+                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)
     print(f"done: {global_step} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
-    envs.close()
-    eval_env.close()
-    writer.close()

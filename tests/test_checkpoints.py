@@ -18,7 +18,7 @@ import common.checkpoint
 from conftest import ROOT
 from helpers import SMOKE, run_in_process, run_script, scalars
 
-SCRIPTS = ["maper_sac.py"]
+SCRIPTS = ["maper_sac.py", "maper_td3.py"]
 
 
 class FixedStartPendulum(PendulumEnv):
@@ -119,11 +119,12 @@ def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
     state = torch.load(good, weights_only=True)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
-    other_script = tmp_path / "td3.pt"
-    torch.save(dict(state, script="maper_td3.py"), other_script)
+    other = "maper_rainbow.py"
+    other_script = tmp_path / "other.pt"
+    torch.save(dict(state, script=other), other_script)
     other_shapes = tmp_path / "shapes.pt"
     torch.save(dict(state, actor={k: v[:1] for k, v in state["actor"].items()}), other_shapes)
-    cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], "is a checkpoint of maper_td3.py"),
+    cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], f"is a checkpoint of {other}"),
              (other_shapes, [], "checkpoint's actor does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
              (good, ["--env-id", "MountainCarContinuous-v0"], "--env-id 'Pendulum-v1' (now 'MountainCarContinuous-v0')"),
              (good, ["--learning-rate", "0.01"], "--learning-rate")]
