@@ -19,7 +19,7 @@ import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from common import DynamicLossWeights, SumTree, importance_weights
+from common import DynamicLossWeights, InvalidPriorities, SumTree, checkpoint, importance_weights
 
 gym.register_envs(ale_py)
 
@@ -45,7 +45,17 @@ class Args:
     capture_video: bool = False
     """record the first episode of every evaluation to videos/{run_name}"""
     save_model: bool = False
-    """write the network and the arguments to runs/{run_name}/{exp_name}.pt at the end"""
+    """write a checkpoint (both networks, the optimizer, the loss weights, the counters, the random states) to
+    runs/{run_name}/{exp_name}.pt at the end"""
+    checkpoint_frequency: int = 0
+    """agent steps between checkpoints to runs/{run_name}/{exp_name}.pt, each replacing the last (0: none). With
+    checkpoints on (this or --save-model) one is also written at the end, after an error and on SIGTERM/SIGINT"""
+    save_buffer: bool = False
+    """put the frame replay into the checkpoints too (7 kB per stored step: 0.7 GB at Atari 100k), so that a
+    resumed run goes on exactly; without it a resumed run refills the replay before learning again"""
+    resume: Optional[str] = None
+    """continue the run saved in this checkpoint, in its own run folder; give the run's flags again
+    (only run-control flags such as --total-timesteps or --eval-frequency may change)"""
 
     # Algorithm: data-efficient Rainbow with the paper's Table B.1 settings, on the Atari 100k protocol
     env_id: str = "ALE/Pong-v5"
@@ -148,6 +158,10 @@ def check_args(args: Args):
         fail("need --num-atoms >= 2 and --v-min < --v-max")
     if not (0 <= args.gamma <= 1 and args.learning_rate > 0 and args.adam_eps > 0 and args.max_grad_norm > 0):
         fail("need 0 <= --gamma <= 1 and positive --learning-rate, --adam-eps and --max-grad-norm")
+    if args.checkpoint_frequency < 0:
+        fail(f"--checkpoint-frequency must be >= 0 (0: no periodic checkpoints), got {args.checkpoint_frequency}")
+    if args.save_buffer and not (args.save_model or args.checkpoint_frequency):
+        fail("--save-buffer needs checkpoints: add --save-model or --checkpoint-frequency N")
     if args.noisy_std < 0:
         fail("--noisy-std must be >= 0")
     if args.per_alpha < 0:
@@ -229,7 +243,7 @@ class FrameReplay:
         self.tree = SumTree(capacity)
         self.max_sigma = 1.0
         self.rng = np.random.default_rng(seed)
-        self.pos, self.episode_step = 0, 0
+        self.pos, self.episode_step, self.size = 0, 0, 0  # next slot, frames of the open episode, slots written
 
     def bytes_per_slot(self) -> float:
         arrays = (self.actions, self.rewards, self.terminals, self.ends, self.step_in_episode)
@@ -245,6 +259,7 @@ class FrameReplay:
         self.tree.update((p + np.arange(HISTORY)) % self.capacity, np.zeros(HISTORY))
         self.pos = (p + 1) % self.capacity
         self.episode_step += 1
+        self.size = min(self.size + 1, self.capacity)
         return p
 
     def _complete(self, slots: np.ndarray):
@@ -265,6 +280,31 @@ class FrameReplay:
             pending = min(self.n_step, self.step_in_episode[p] + 1)  # slots p - pending + 1 .. p
             self._complete(p - np.arange(pending))
             self.episode_step = 0
+
+    ARRAYS = ("actions", "rewards", "terminals", "ends", "step_in_episode")
+
+    def state_dict(self) -> dict:
+        """The written slots, their priorities and the positions, as CPU tensors (for a checkpoint)."""
+        n = self.size
+        return dict(capacity=self.capacity, pos=self.pos, size=n, episode_step=self.episode_step, max_sigma=self.max_sigma,
+                    frames=self.frames[:n].cpu(), sums=torch.from_numpy(self.tree.sums.copy()),
+                    mins=torch.from_numpy(self.tree.mins.copy()),
+                    **{name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS})
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["capacity"] != self.capacity:
+            raise ValueError(f"a replay of capacity {state['capacity']} cannot be loaded into one of {self.capacity}")
+        n = state["size"]
+        self.frames[:n] = state["frames"].to(self.device)
+        for name in self.ARRAYS:
+            getattr(self, name)[:n] = state[name].numpy()
+        self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
+        self.pos, self.size, self.episode_step, self.max_sigma = state["pos"], n, state["episode_step"], state["max_sigma"]
+
+    def start_new_episode(self) -> None:
+        """The open episode is cut without its last frame (after a resume): its last n transitions, whose
+        windows are incomplete, never become sampleable, and the next frame starts a new episode."""
+        self.episode_step = 0
 
     def states(self, slots: np.ndarray) -> torch.Tensor:
         """The stacked states (B, HISTORY, 84, 84) at these slots, zeros before their episode's start."""
@@ -312,7 +352,7 @@ class FrameReplay:
         sigma = np.asarray(sigma.detach().cpu().numpy() if isinstance(sigma, torch.Tensor) else sigma, np.float64)
         bad = ~np.isfinite(sigma) | (sigma < 0)
         if bad.any():
-            raise ValueError(f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), e.g. "
+            raise InvalidPriorities(f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), e.g. "
                              f"{sigma[bad][:3].tolist()}: the network has diverged; try a lower --learning-rate")
         raw = sigma + self.eps
         self.max_sigma = max(self.max_sigma, float(raw.max()))
@@ -495,12 +535,23 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     check_args(args)
     check_env(args.env_id)
+    resumed = None
+    if args.resume:  # refused here, before anything runs, if it is not this run's
+        try:
+            resumed = checkpoint.load(args.resume, "maper_rainbow.py", asdict(args))
+        except checkpoint.CheckpointError as e:
+            fail(str(e))
+        if args.run_name not in (None, resumed["run_name"]):
+            fail(f"--resume {args.resume} continues run {resumed['run_name']!r}, not --run-name {args.run_name!r}")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_name = resumed["run_name"] if resumed else (
+        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
+    checkpointing = args.save_model or args.checkpoint_frequency > 0
 
     env = make_env(args.env_id)
     env.action_space.seed(args.seed)
@@ -515,14 +566,6 @@ if __name__ == "__main__":
             fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
         eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
                                             episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
-
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(f"runs/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
     num_actions = int(env.action_space.n)
     heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
@@ -544,107 +587,173 @@ if __name__ == "__main__":
     stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
     window_stats = torch.zeros(len(stats_names), device=device)
     trunk = list(q_network.features.parameters())  # the CNN, shared by the C51 heads and the model head
+    modules = dict(q_network=q_network, target_network=target_network, optimizer=optimizer)
 
-    start_time, learning_start_time = time.time(), None
-    frame, info = env.reset(seed=args.seed)
+    def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
+        return dict(replay=rb.rng, action_space=env.action_space.np_random, env=env.np_random)
+
+    next_eval = args.eval_frequency if args.eval_frequency > 0 else None
+    start_step, updates, train_seconds, last_eval_step, learning_starts = 0, 0, 0.0, None, args.learning_starts
+    if resumed:  # everything the loop depends on, as it was after agent step `start_step`
+        try:
+            for name, module in modules.items():
+                checkpoint.load_into(module, resumed[name], name)
+            loss_weights.load_state_dict(resumed["loss_weights"], device)
+            if resumed["replay"] is not None:
+                checkpoint.load_into(rb, resumed["replay"], "frame replay")
+                rb.start_new_episode()
+        except checkpoint.CheckpointError as e:
+            fail(f"--resume {args.resume}: {e}")
+        xi, window_stats = resumed["xi"].to(device), resumed["window_stats"].to(device)
+        start_step, updates, train_seconds = resumed["global_step"], resumed["updates"], resumed["train_seconds"]
+        last_eval_step = resumed["last_eval_step"]
+        next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
+        if resumed["replay"] is None:  # an empty replay: collect as many steps as at the start, with the policy
+            learning_starts = start_step + args.learning_starts
+
+    def save_checkpoint(global_step: int):
+        """Everything the loop needs to go on after agent step `global_step` (README: Checkpoints)."""
+        state = {name: module.state_dict() for name, module in modules.items()}
+        checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
+                             global_step=global_step, updates=updates, train_seconds=train_seconds,
+                             last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
+                             window_stats=window_stats.cpu(), rng=checkpoint.rng_states(**generators()),
+                             replay=rb.state_dict() if args.save_buffer else None), checkpoint_path)
+
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    # a resumed run drops whatever its earlier run logged after the checkpoint
+    writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+
+    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    frame, info = env.reset(seed=None if resumed else args.seed)
+    if resumed:  # a fresh episode (README: Checkpoints), then every random state as saved
+        checkpoint.set_rng_states(resumed["rng"], **generators())
     lives = info.get("lives", 0)
     stack = np.zeros((HISTORY, 84, 84), np.uint8)  # zeros before the episode's first frame, as in the replay
     stack[-1] = frame
-    next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    last_eval_step = None
-    progress = tqdm(total=args.total_timesteps, unit="step", mininterval=2.0, disable=None)
-    updates, train_seconds = 0, 0.0
-    for global_step in range(1, args.total_timesteps + 1):
-        learning = global_step > args.learning_starts
-        action = act(q_network, stack, support, device) if learning else int(env.action_space.sample())
-        frame, reward, terminated, truncated, info = env.step(action)
-        # for learning only: rewards clipped to [-1, 1], and a lost life is terminal (no bootstrap)
-        life_lost = info.get("lives", 0) < lives
-        lives = info.get("lives", 0)
-        end = terminated or truncated
-        rb.add(stack[-1], action, float(np.clip(reward, -1.0, 1.0)), terminated or life_lost, end,
-               final_frame=frame if end else None)
-        if end:
-            writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
-            writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
-            progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.0f}", refresh=False)
-            frame, info = env.reset()
-            lives = info.get("lives", 0)
-            stack[:] = 0
-        else:
-            stack = np.roll(stack, -1, 0)
-        stack[-1] = frame
+    progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
+    global_step = start_step
+    with checkpoint.StopSignals() as stop:
+        try:
+            for global_step in range(start_step + 1, args.total_timesteps + 1):
+                learning = global_step > learning_starts
+                acting = global_step > args.learning_starts  # random actions before, the policy after
+                action = act(q_network, stack, support, device) if acting else int(env.action_space.sample())
+                frame, reward, terminated, truncated, info = env.step(action)
+                # for learning only: rewards clipped to [-1, 1], and a lost life is terminal (no bootstrap)
+                life_lost = info.get("lives", 0) < lives
+                lives = info.get("lives", 0)
+                end = terminated or truncated
+                rb.add(stack[-1], action, float(np.clip(reward, -1.0, 1.0)), terminated or life_lost, end,
+                       final_frame=frame if end else None)
+                if end:
+                    writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+                    writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+                    progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.0f}", refresh=False)
+                    frame, info = env.reset()
+                    lives = info.get("lives", 0)
+                    stack[:] = 0
+                else:
+                    stack = np.roll(stack, -1, 0)
+                stack[-1] = frame
 
-        if learning and global_step % args.train_frequency == 0:
-            if learning_start_time is None:
-                learning_start_time = time.time()
-            t0 = time.time()
-            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
-            q_network.reset_noise()  # new noise for acting and learning, every replay period
-            target_network.reset_noise()
-            batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-            w = batch.weights
-            errors, q_values = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
-            component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
-            loss = (xi * component_losses).sum()  # Eq. (5)
-            if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
-                norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
-                    component, trunk, retain_graph=True)])).item() for component in component_losses]
-                loss_weights.observe_gradients(norms)  # for --loss-scale-cap
-                for c, norm, x in zip(components, norms, xi.tolist()):
-                    writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
-            optimizer.zero_grad()
-            loss.backward()
-            grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
-            optimizer.step()
-            updates += 1
-            if updates % args.target_network_frequency == 0:
-                target_network.load_state_dict(q_network.state_dict())
+                if learning and global_step % args.train_frequency == 0:
+                    if learning_start_time is None:
+                        learning_start_time, learning_start_step = time.time(), global_step - 1
+                    t0 = time.time()
+                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                    q_network.reset_noise()  # new noise for acting and learning, every replay period
+                    target_network.reset_noise()
+                    batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
+                    w = batch.weights
+                    errors, q_values = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
+                    component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
+                    loss = (xi * component_losses).sum()  # Eq. (5)
+                    if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
+                        norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
+                            component, trunk, retain_graph=True)])).item() for component in component_losses]
+                        loss_weights.observe_gradients(norms)  # for --loss-scale-cap
+                        for c, norm, x in zip(components, norms, xi.tolist()):
+                            writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
+                    optimizer.zero_grad()
+                    loss.backward()
+                    grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                    updates += 1
+                    if updates % args.target_network_frequency == 0:
+                        target_network.load_state_dict(q_network.state_dict())
 
-            with torch.no_grad():
-                # Algorithm 1, line 9: new priorities of the sampled transitions
-                if args.replay != "uniform":
-                    rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
-                loss_weights.add(component_losses)
-                clipped = (grad_norm > args.max_grad_norm).float()
-                row = [torch.stack([loss, component_losses[0], q_values.mean(), clipped]), errors.mean(1)]
-                window_stats += torch.cat(row + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+                    with torch.no_grad():
+                        # Algorithm 1, line 9: new priorities of the sampled transitions
+                        if args.replay != "uniform":
+                            rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
+                        loss_weights.add(component_losses)
+                        clipped = (grad_norm > args.max_grad_norm).float()
+                        row = [torch.stack([loss, component_losses[0], q_values.mean(), clipped]), errors.mean(1)]
+                        window_stats += torch.cat(row + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
 
-            if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                xi_values = loss_weights.end_window()
-                xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
-                    writer.add_scalar(name, value, global_step)
-                for c, value in zip(components, xi_values):
-                    writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                writer.add_scalar("charts/beta", beta, global_step)
-                sps = (global_step - args.learning_starts) / max(time.time() - learning_start_time, 1e-9)
-                writer.add_scalar("charts/SPS", sps, global_step)
-                # gradient steps alone (sampling and priority updates included); the read-back of the
-                # window's losses above has waited for the device
-                writer.add_scalar("charts/gradient_steps_per_second", updates / max(train_seconds + time.time() - t0, 1e-9),
-                                  global_step)
-                window_stats.zero_()
-            train_seconds += time.time() - t0
+                    if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                        xi_values = loss_weights.end_window()
+                        xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                        for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                            writer.add_scalar(name, value, global_step)
+                        for c, value in zip(components, xi_values):
+                            writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                        writer.add_scalar("charts/beta", beta, global_step)
+                        sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                        writer.add_scalar("charts/SPS", sps, global_step)
+                        # gradient steps alone (sampling and priority updates included); the read-back of the
+                        # window's losses above has waited for the device
+                        gps = updates / max(train_seconds + time.time() - t0, 1e-9)
+                        writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
+                        window_stats.zero_()
+                    train_seconds += time.time() - t0
 
-        if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-            scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
-                              args.eval_epsilon, args.eval_max_steps, progress.write)
-            writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
-            next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
-        progress.update(1)
-    progress.close()
+                if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
+                    scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
+                                      args.eval_epsilon, args.eval_max_steps, progress.write)
+                    writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
+                    next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+                progress.update(1)
+                if args.checkpoint_frequency and global_step % args.checkpoint_frequency == 0:
+                    save_checkpoint(global_step)
+                if stop.received:
+                    break
+            progress.close()
+            if stop.received:
+                if checkpointing:
+                    save_checkpoint(global_step)
+                raise SystemExit(stop.exit_code)
 
-    if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:
-        scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,  # the final policy
-                          args.eval_epsilon, args.eval_max_steps, lambda line: print(line, file=sys.stderr, flush=True))
-        writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
-        print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
-    if args.save_model:
-        path = f"runs/{run_name}/{args.exp_name}.pt"
-        torch.save({"q_network": q_network.state_dict(), "optimizer": optimizer.state_dict(), "args": asdict(args)}, path)
-        print(f"model saved to {path}", file=sys.stderr)
+            if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:  # the final policy
+                scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
+                                  args.eval_epsilon, args.eval_max_steps, lambda line: print(line, file=sys.stderr, flush=True))
+                writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
+                print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
+                last_eval_step = args.total_timesteps
+            if checkpointing:
+                save_checkpoint(global_step)
+                print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
+        except (Exception, KeyboardInterrupt) as e:  # the state as it is, for a look or a --resume
+            if checkpointing:
+                save_checkpoint(global_step - 1)
+            where = f"maper_rainbow.py: stopped at step {global_step}" + (
+                f", checkpoint in {checkpoint_path}" if checkpointing else "")
+            if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
+                raise SystemExit(f"{where}: {e}") from None
+            print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
+            raise
+        finally:
+            writer.close()
+            env.close()
+            eval_env.close()
+            if stop.received:
+                print(f"maper_rainbow.py: stopped by {stop.received} at step {global_step}"
+                      + (f"; resume with --resume {checkpoint_path}" if checkpointing else " (no checkpoint: "
+                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)
     print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
-    env.close()
-    eval_env.close()
-    writer.close()

@@ -161,3 +161,37 @@ def test_sigterm_writes_a_checkpoint_that_resumes(tmp_path, script):
     resumed = torch.load(path, weights_only=True)
     assert resumed["iteration"] == stopped_at + 100
     assert resumed["q_optimizer"]["state"][0]["step"] == 20 * ((stopped_at + 100) // 50 - 4)
+
+
+# Rainbow: Breakout (a random agent loses its 5 lives in a few hundred steps), checkpoints at every step, of
+# which those on an episode boundary after learning starts are kept; no no-op starts, so that every
+# episode starts from the same frame and a resumed run's fresh episode is the one the whole run played
+RAINBOW = ["--env-id", "ALE/Breakout-v5", "--total-timesteps", "450", "--learning-starts", "100", "--n-step", "3",
+           "--buffer-size", "1000", "--batch-size", "8", "--hidden-size", "32", "--loss-window", "15", "--target-network-frequency", "50",
+           "--eval-episodes", "0", "--no-cuda", "--run-name", "r", "--checkpoint-frequency", "1", "--save-buffer"]
+
+
+def test_a_resumed_rainbow_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypatch):
+    atari_preprocessing = gym.wrappers.AtariPreprocessing
+    monkeypatch.setattr(gym.wrappers, "AtariPreprocessing", lambda env, **kw: atari_preprocessing(env, **dict(kw, noop_max=0)))
+    save = common.checkpoint.save
+
+    def save_at_boundaries(state, path):
+        save(state, path)
+        if state["replay"]["episode_step"] == 0 and state["global_step"] > 150:
+            shutil.copy(path, tmp_path / f"at{state['global_step']}.pt")
+
+    monkeypatch.setattr(common.checkpoint, "save", save_at_boundaries)
+    (tmp_path / "a").mkdir()
+    run_in_process("maper_rainbow.py", tmp_path / "a", *RAINBOW)
+    boundaries = sorted(int(p.stem[2:]) for p in tmp_path.glob("at*.pt"))
+    assert boundaries and boundaries[0] < 350, boundaries  # an episode ended (at 228), with steps to go after it
+    (tmp_path / "b").mkdir()
+    run_in_process("maper_rainbow.py", tmp_path / "b", *RAINBOW, "--resume", str(tmp_path / f"at{boundaries[0]}.pt"))
+    whole, resumed = scalars(tmp_path / "a" / "runs" / "r"), scalars(tmp_path / "b" / "runs" / "r")
+    for key in ("losses/qf_loss", "losses/td_error", "losses/reward_error", "charts/xi_r", "charts/clip_fraction",
+                "losses/grad_norm_t", "charts/q_estimate"):
+        assert len(resumed[key]) > 0 and resumed[key] == whole[key][-len(resumed[key]):], key
+    final_whole = torch.load(tmp_path / "a" / "runs" / "r" / "maper_rainbow.pt", weights_only=True)
+    final_resumed = torch.load(tmp_path / "b" / "runs" / "r" / "maper_rainbow.pt", weights_only=True)
+    assert_same_state(final_whole, final_resumed, skip=("train_seconds", "/args/"))
