@@ -401,6 +401,7 @@ if __name__ == "__main__":
         """Everything the loop needs to go on after `iteration` (README: Checkpoints)."""
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_td3.py", args=asdict(args), run_name=run_name, iteration=iteration,
+                             global_step=iteration * args.num_envs,
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
                              actor_loss=actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),

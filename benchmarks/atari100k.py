@@ -2,7 +2,9 @@
 episodes at the end, then the raw and human-normalised score of every run beside DER's published one.
 
 The runs go through benchmarks/run.py (same pool, logs, results.csv, and a record per finished run, so
-the same command issued again runs only what is missing: a sweep can span several sessions). This adds
+the same command issued again runs only what is missing: a sweep can span several sessions; each run
+writes a checkpoint, replay included, every 10,000 steps, so one that was cut short goes on from its last
+checkpoint, exactly, bar the episode it was playing). This adds
 atari100k.md: every run's score and gradient steps per second; per game the mean and spread over seeds,
 raw and human-normalised, beside DER's published score; over the games the IQM and mean human-normalised
 score with 95% stratified-bootstrap intervals (rliable, via benchmarks/aggregate.py) and P(maper > per);
@@ -66,7 +68,10 @@ def main():
     command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_rainbow.py",
                "--env-ids", *[f"ALE/{g}-v5" for g in args.games], "--modes", *args.modes,
                "--seeds", *map(str, args.seeds), "--total-timesteps", "100000", "--workers", str(args.workers),
-               "--out", str(args.out), f"--extra=--eval-episodes 10 {args.extra}"]
+               "--out", str(args.out), "--delete-checkpoints",
+               # a checkpoint every 10k steps, replay included: a run cut short (a session's end, a pre-emption)
+               # goes on from there when the sweep is issued again, and its checkpoint is removed when it ends
+               f"--extra=--eval-episodes 10 --checkpoint-frequency 10000 --save-buffer {args.extra}"]
     if args.report_only:
         command.append("--report-only")
     subprocess.run(command, check=True)

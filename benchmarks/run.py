@@ -5,7 +5,9 @@ each run's TensorBoard scalars, and writes to --out:
   records/{run}.json  written the moment a run ends: its command, exit code, wall-clock time, git
                 commit, and what the tables need (evaluations, training returns, speeds); small, meant
                 to be committed. A run with a record of exit code 0 is skipped when the same command is
-                issued again, so a sweep can span several sessions; a run that died is started afresh.
+                issued again, so a sweep can span several sessions; a run that died is resumed from the
+                checkpoint it left in runs/ (when --extra asks for checkpoints: --checkpoint-frequency N,
+                with --save-buffer to go on exactly), else started afresh.
   results.csv   one row per run: final evaluation return, env steps and gradient steps per second
                 after learning starts, wall-clock seconds (and
                 the first step at which the evaluation return reached --threshold)
@@ -37,6 +39,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,6 +107,9 @@ def main():
     parser.add_argument("--threshold", type=float, default=None,
                         help="also report the first env step at which eval/episodic_return reached this")
     parser.add_argument("--report-only", action="store_true", help="read the runs already in --out, run nothing")
+    parser.add_argument("--delete-checkpoints", action="store_true",
+                        help="remove a run's checkpoint once the run has finished (checkpoints kept only to survive "
+                             "interruptions, e.g. Rainbow's 0.7 GB with --save-buffer)")
     args = parser.parse_args()
     unknown = [m for m in args.modes if m not in MODES]
     if unknown:
@@ -146,12 +152,21 @@ def main():
 
     def run_one(run):
         start = time.time()
-        shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
+        saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the checkpoint a died run left, if any
+        command, resumed_from = run["command"], None
+        if saved.exists():
+            command = [*command, "--resume", str(saved)]
+            resumed_from = torch.load(saved, map_location="cpu", weights_only=True).get("global_step")
+        else:
+            shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
         threads = max(1, (os.cpu_count() or 1) // args.workers)  # no oversubscribed cores
-        code = launch(run["command"], out, out / "logs" / f"{run['name']}.log", threads)
+        code = launch(command, out, out / "logs" / f"{run['name']}.log", threads)
         run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
-        record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], command=shlex.join(run["command"]),
+        if code == 0 and args.delete_checkpoints:
+            saved.unlink(missing_ok=True)
+        record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], command=shlex.join(command),
                       commit=commit, start=time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(start)),
+                      resumed_from=resumed_from,
                       **{k: run[k] for k in ("returncode", "wall_s", "sps", "gps", "curve", "train_returns")})
         path = out / "records" / f"{run['name']}.json"
         path.with_suffix(".tmp").write_text(json.dumps(record))

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from helpers import run_script
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import aggregate  # noqa: E402
@@ -48,11 +49,14 @@ def test_only_seeds_that_every_env_has_enter_the_aggregates():
     assert matrices["x"].shape == (2, 2)
 
 
-def sweep(out, *modes):
+FLAGS = ("--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-frequency 50 --gradient-steps 5 "
+         "--loss-window 5 --eval-frequency 300 --eval-episodes 1 --no-cuda")
+
+
+def sweep(out, *modes, extra="", options=()):
     command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids",
                "Pendulum-v1", "--modes", *modes, "--seeds", "1", "--total-timesteps", "300", "--workers", "1",
-               "--out", str(out), "--extra=--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 "
-               "--train-frequency 50 --gradient-steps 5 --loss-window 5 --eval-frequency 300 --eval-episodes 1 --no-cuda"]
+               "--out", str(out), f"--extra={FLAGS} {extra}", *options]
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     return result.stdout
@@ -73,3 +77,18 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     assert json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text()) == record
     rows = (tmp_path / "results.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[1].startswith("Pendulum-v1,uniform,1,") and rows[2].startswith("Pendulum-v1,per,1,")
+
+
+def test_a_run_that_died_is_resumed_from_its_checkpoint(tmp_path):
+    extra = "--checkpoint-frequency 100 --save-buffer"
+    # the run died after step 250 and left its checkpoint (no evaluation yet)
+    run_script("maper_sac.py", tmp_path, "--env-id", "Pendulum-v1", *FLAGS.split(), *extra.split(), "--replay", "per",
+               "--model-heads", "none", "--seed", "1", "--total-timesteps", "250", "--eval-episodes", "0", "--run-name", "Pendulum-v1__per__1")
+    saved = tmp_path / "runs" / "Pendulum-v1__per__1" / "maper_sac.pt"
+    assert saved.exists()
+    out = sweep(tmp_path, "per", extra=extra, options=["--delete-checkpoints"])
+    assert "1 runs, 0 already done, 1 to run" in out
+    record = json.loads((tmp_path / "records" / "Pendulum-v1__per__1.json").read_text())
+    assert record["returncode"] == 0 and record["resumed_from"] == 250 and f"--resume {saved}" in record["command"]
+    assert [step for step, _ in record["curve"]] == [300]  # the evaluation at the end of the resumed run
+    assert not saved.exists()  # --delete-checkpoints: gone once the run has finished
