@@ -43,10 +43,12 @@ def run_in_process(script: str, cwd, *flags):
         os.chdir(old_cwd)
 
 
-def scalars(run_dir) -> dict:
+def scalars(run_dir, with_steps=False) -> dict:
+    """Every scalar a run logged, by tag: the values (or (step, value) pairs) in the order logged."""
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
     events.Reload()
-    return {tag: [e.value for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+    return {tag: [(e.step, e.value) if with_steps else e.value for e in events.Scalars(tag)]
+            for tag in events.Tags()["scalars"]}
 
 
 def expected_keys(common: set, heads: str, replay: str) -> tuple:

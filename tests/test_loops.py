@@ -1,0 +1,161 @@
+"""Tests that watch the SAC and TD3 training loops use PER, MaPER, the loss weights and the targets as
+the paper says. Each script runs in this process with a recording replay buffer and recording loss
+weights; at every `sample` the recorder computes, with the script's own functions and the networks as
+they are, what the next gradient step must do (the random state is put back, so the script then draws
+exactly what the recorder drew), and checks it when the loop hands back priorities and losses."""
+
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import common
+from helpers import SMOKE, run_in_process, scalars
+
+TOLERANCE = dict(rtol=1e-6, atol=1e-7)
+
+
+def errors_now(script: str, ns: dict, batch):
+    """delta_q (2, B) and the squared errors (K, 2, B) the script's critic_errors gives on `batch` now."""
+    args = ns["args"]
+    with torch.no_grad():
+        if script == "maper_sac.py":
+            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
+                                                      ns["alpha"], batch, args.gamma, args.td_reward)
+        else:
+            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"],
+                                                      ns["actor_target"], batch, args.gamma, args.td_reward,
+                                                      args.policy_noise, args.noise_clip)
+    return delta_q, squared
+
+
+class Recorder:
+    """What the loop did at each gradient step, and what it should have done."""
+
+    def __init__(self, script: str, weight_factor: float = 1.0):
+        self.script, self.weight_factor = script, weight_factor
+        self.steps = []  # one dict per sample() call
+        self.gradients = []  # per optimizer step: the gradients it applied
+        self.priority_updates = self.loss_additions = 0
+
+    def on_sample(self, rb, batch):
+        ns = sys.modules["__main__"].__dict__  # the script's globals, as the loop left them
+        rng = torch.get_rng_state()
+        delta_q, squared = errors_now(self.script, ns, batch)
+        torch.set_rng_state(rng)  # the script's own critic_errors draws the same noise next
+        step = dict(batch=batch, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
+                    online=[p.detach().clone() for p in ns["online_params"]],
+                    target=[p.detach().clone() for p in ns["target_params"]],
+                    actor=[p.detach().clone() for p in ns["actor"].parameters()], critic_updates=ns["critic_updates"])
+        if self.steps:
+            self.check_target_update(self.steps[-1], step, ns)
+        self.steps.append(step)
+
+    def check_target_update(self, before, now, ns):
+        """Between two samples: one gradient step, then (TD3: on policy steps only) theta' += tau (theta - theta')."""
+        args = ns["args"]
+        policy_step = self.script == "maper_sac.py" or (before["critic_updates"] + 1) % args.policy_frequency == 0
+        for old_target, new_target, online in zip(before["target"], now["target"], now["online"]):
+            expected = old_target + args.tau * (online - old_target) if policy_step else old_target
+            torch.testing.assert_close(new_target, expected, **TOLERANCE)
+        if self.script == "maper_td3.py" and not policy_step:  # the actor moves only on policy steps
+            for old, new in zip(before["actor"], now["actor"]):
+                assert torch.equal(old, new)
+
+    def on_priorities(self, rb, indices, sigma):
+        ns, step = sys.modules["__main__"].__dict__, self.steps[-1]
+        np.testing.assert_array_equal(indices, step["batch"].indices)  # the sampled slots
+        expected = ns["priorities"](step["delta_q"], step["squared"], step["xi"], ns["args"].replay)
+        torch.testing.assert_close(sigma, expected, **TOLERANCE)
+        self.priority_updates += 1
+
+    def after_priorities(self, rb, indices, sigma):
+        leaves = rb.tree[indices]
+        expected = (sigma.detach().cpu().numpy().astype(np.float64) + rb.eps) ** rb.alpha
+        last = {i: k for k, i in enumerate(indices)}  # a slot sampled twice keeps its last priority
+        np.testing.assert_allclose(leaves, [expected[last[i]] for i in indices], rtol=1e-12)
+
+    def on_losses(self, losses):
+        step = self.steps[-1]
+        # L_k = sum over the twins of E_batch[w * err_k^2]: weighted by w, not by xi
+        expected = (step["batch"].weights * step["squared"]).mean(2).sum(1)
+        torch.testing.assert_close(losses, expected, **TOLERANCE)
+        self.loss_additions += 1
+
+
+def install(monkeypatch, recorder: Recorder, record_gradients=False):
+    class RecordingBuffer(common.ReplayBuffer):
+        def sample(self, batch_size, beta=1.0):
+            batch = super().sample(batch_size, beta)
+            batch = batch._replace(weights=batch.weights * recorder.weight_factor)
+            recorder.on_sample(self, batch)
+            return batch
+
+        def update_priorities(self, indices, sigma):
+            recorder.on_priorities(self, indices, sigma)
+            super().update_priorities(indices, sigma)
+            recorder.after_priorities(self, indices, sigma)
+
+    class RecordingLossWeights(common.DynamicLossWeights):
+        def add(self, losses):
+            recorder.on_losses(losses)
+            super().add(losses)
+
+    monkeypatch.setattr(common, "ReplayBuffer", RecordingBuffer)
+    monkeypatch.setattr(common, "DynamicLossWeights", RecordingLossWeights)
+    if record_gradients:
+        step = torch.optim.Adam.step
+
+        def recording_step(self, *a, **kw):
+            recorder.gradients.append([p.grad.clone() for group in self.param_groups for p in group["params"]])
+            return step(self, *a, **kw)
+
+        monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
+
+
+SCRIPTS = ["maper_sac.py", "maper_td3.py"]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("replay,heads", [("per", "none"), ("maper", "both")])
+def test_every_gradient_step_stores_the_scripts_priorities_and_feeds_the_loss_weights(tmp_path, monkeypatch, script,
+                                                                                      replay, heads):
+    recorder = Recorder(script)
+    install(monkeypatch, recorder)
+    run_in_process(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--eval-episodes", "0",
+                   "--run-name", "r")
+    steps = 160  # SMOKE: 20 gradient steps at each of 8 bursts
+    assert len(recorder.steps) == recorder.priority_updates == recorder.loss_additions == steps
+    if heads == "both":  # the scales are on from window 1: a xi-weighted loss would not pass on_losses
+        assert not torch.allclose(recorder.steps[-1]["xi"], torch.ones(3))
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_the_losses_are_importance_weighted(tmp_path, monkeypatch, script):
+    """Doubling every importance weight doubles the first step's gradients of the critics, the actor and
+    (SAC) the temperature: each loss is a w-weighted mean."""
+    gradients = []
+    for factor in (1.0, 2.0):
+        recorder = Recorder(script, weight_factor=factor)
+        install(monkeypatch, recorder, record_gradients=True)
+        # one gradient step, at step 250; TD3 updates its actor at that step too
+        run_in_process(script, tmp_path, *SMOKE, "--replay", "maper", "--total-timesteps", "250", "--gradient-steps", "1",
+                       *(["--policy-frequency", "1"] if script == "maper_td3.py" else []), "--eval-episodes", "0",
+                       "--run-name", f"w{factor}")
+        monkeypatch.undo()
+        gradients.append(recorder.gradients)
+    assert len(gradients[0]) == len(gradients[1]) == (3 if script == "maper_sac.py" else 2)  # critics, actor, (alpha)
+    for plain, doubled in zip(*gradients):
+        for g, g2 in zip(plain, doubled):
+            torch.testing.assert_close(g2, 2 * g, rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_the_logged_beta_rises_linearly_to_one(tmp_path, script):
+    run_in_process(script, tmp_path, *SMOKE, "--replay", "per", "--model-heads", "none", "--per-beta", "0.3",
+                   "--eval-episodes", "0", "--run-name", "b")
+    events = scalars(tmp_path / "runs" / "b", with_steps=True)["charts/beta"]
+    assert len(events) == 16
+    for step, beta in events:  # beta_0 + (1 - beta_0) * step / T, at the burst's step
+        assert beta == pytest.approx(0.3 + 0.7 * step / 600, rel=1e-6)
