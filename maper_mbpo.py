@@ -19,7 +19,7 @@ import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from common import Batch, DynamicLossWeights, ReplayBuffer
+from common import Batch, DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint
 
 
 @dataclass
@@ -43,7 +43,17 @@ class Args:
     capture_video: bool = False
     """record the first episode of every evaluation to videos/{run_name}"""
     save_model: bool = False
-    """write the networks (SAC and dynamics model) and the arguments to runs/{run_name}/{exp_name}.pt at the end"""
+    """write a checkpoint (SAC's networks, the dynamics model and its elites, every optimizer, the loss weights, the
+    counters, the random states) to runs/{run_name}/{exp_name}.pt at the end"""
+    checkpoint_frequency: int = 0
+    """env steps between checkpoints to runs/{run_name}/{exp_name}.pt, each replacing the last (0: none). With
+    checkpoints on (this or --save-model) one is also written at the end, after an error and on SIGTERM/SIGINT"""
+    save_buffer: bool = False
+    """put both pools (real and model) into the checkpoints too, so that a resumed run goes on exactly; without
+    them a resumed run refills the real pool before the model and SAC learn again"""
+    resume: Optional[str] = None
+    """continue the run saved in this checkpoint, in its own run folder; give the run's flags again
+    (only run-control flags such as --epochs, --total-timesteps or --eval-frequency may change)"""
 
     # Algorithm: MBPO with the paper's Table B.2 settings (Janner et al.'s, less the PER exponents)
     env_id: str = "Hopper-v5"
@@ -253,6 +263,10 @@ def check_args(args: Args):
              "or --replay uniform|per for SAC's original critic")
     if args.eval_frequency < 0 or args.eval_episodes < 0 or args.alpha <= 0:
         fail("--eval-frequency and --eval-episodes must be >= 0, --alpha > 0")
+    if args.checkpoint_frequency < 0:
+        fail(f"--checkpoint-frequency must be >= 0 (0: no periodic checkpoints), got {args.checkpoint_frequency}")
+    if args.save_buffer and not (args.save_model or args.checkpoint_frequency):
+        fail("--save-buffer needs checkpoints: add --save-model or --checkpoint-frequency N")
 
 
 def check_env(env_id: str):
@@ -570,12 +584,23 @@ if __name__ == "__main__":
     args = resolve_defaults(tyro.cli(Args))
     check_args(args)
     check_env(args.env_id)
+    resumed = None
+    if args.resume:  # refused here, before anything runs, if it is not this run's
+        try:
+            resumed = checkpoint.load(args.resume, "maper_mbpo.py", asdict(args))
+        except checkpoint.CheckpointError as e:
+            fail(str(e))
+        if args.run_name not in (None, resumed["run_name"]):
+            fail(f"--resume {args.resume} continues run {resumed['run_name']!r}, not --run-name {args.run_name!r}")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    run_name = args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_name = resumed["run_name"] if resumed else (
+        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
+    checkpointing = args.save_model or args.checkpoint_frequency > 0
     terminal_fn = TERMINATION[SUPPORTED[args.env_id]]
 
     env = make_env(args.env_id)()
@@ -589,14 +614,6 @@ if __name__ == "__main__":
             fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
         eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
                                             episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
-
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(f"runs/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
     obs_shape, action_shape = env.observation_space.shape, env.action_space.shape
     obs_dim, action_dim = int(np.prod(obs_shape)), int(np.prod(action_shape))
 
@@ -616,7 +633,6 @@ if __name__ == "__main__":
     target_entropy = -float(action_dim) if args.target_entropy is None else args.target_entropy
     log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
     alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate)
-    alpha = log_alpha.exp().detach()  # a tensor, so that reading it never waits for the device
 
     model = Ensemble(obs_dim, action_dim, args.model_hidden_sizes, args.ensemble_size).to(device)
     model_optimizer = torch.optim.Adam(model.parameters(), lr=args.model_learning_rate)
@@ -628,7 +644,7 @@ if __name__ == "__main__":
     prioritized = dict(prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps,
                        is_weight_norm=args.is_weight_norm)
     rb = ReplayBuffer(args.buffer_size, obs_shape, action_shape, device, seed=args.seed, **prioritized)
-    h = horizon(args.rollout_schedule, 0)
+    h = resumed["horizon"] if resumed else horizon(args.rollout_schedule, 0)
     pool = ReplayBuffer(model_pool_capacity(args, h), obs_shape, action_shape, device, seed=args.seed + 1, **prioritized)
     n_real = int(args.batch_size * args.real_ratio)
     n_model = args.batch_size - n_real
@@ -642,144 +658,217 @@ if __name__ == "__main__":
     window_stats = torch.zeros(len(stats_names), device=device)
     seconds = dict(model_training=0.0, rollouts=0.0, sac_updates=0.0)  # per epoch, logged under time/
     epoch_updates = 0
+    modules = dict(actor=actor, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target, q_optimizer=q_optimizer,
+                   actor_optimizer=actor_optimizer, alpha_optimizer=alpha_optimizer, model=model,
+                   model_optimizer=model_optimizer)
 
-    start_time, learning_start_time = time.time(), None
-    obs, _ = env.reset(seed=args.seed)
+    def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
+        return dict(real_pool=rb.rng, model_pool=pool.rng, model=model_rng, action_space=env.action_space.np_random,
+                    env=env.np_random)
+
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    last_eval_step = None
-    progress = tqdm(total=args.total_timesteps, unit="step", mininterval=2.0, disable=None)
-    for global_step in range(1, args.total_timesteps + 1):
-        epoch = (global_step - 1) // args.steps_per_epoch
-        learning = global_step > args.learning_starts
-        if learning and (global_step - args.learning_starts - 1) % args.model_train_frequency == 0:
-            if learning_start_time is None:
-                learning_start_time = time.time()
-            # retrain the model on all real data, then a batch of branched rollouts from real states
-            t0 = time.time()
-            n = len(rb)
-            inputs = torch.cat([rb.obs[:n], rb.actions[:n]], 1)
-            targets = torch.cat([rb.rewards[:n, None], rb.next_obs[:n] - rb.obs[:n]], 1)
-            elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets, args, model_rng)
-            t1 = time.time()
-            if horizon(args.rollout_schedule, epoch) != h:
-                h = horizon(args.rollout_schedule, epoch)
-                pool = resized(pool, model_pool_capacity(args, h))
-            rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
-                    rollout_gen)
-            seconds["model_training"] += t1 - t0
-            seconds["rollouts"] += time.time() - t1
-            writer.add_scalar("losses/model_train_loss", train_nll, global_step)
-            writer.add_scalar("losses/model_holdout_loss", holdout_mse, global_step)
-            writer.add_scalar("charts/model_epochs", model_epochs, global_step)
-            writer.add_scalar("charts/rollout_horizon", h, global_step)
-            writer.add_scalar("charts/model_pool_size", len(pool), global_step)
+    start_step, last_eval_step, learning_starts = 0, None, args.learning_starts
+    if resumed:  # everything the loop depends on, as it was after env step `start_step`
+        try:
+            for name, module in modules.items():
+                checkpoint.load_into(module, resumed[name], name)
+            loss_weights.load_state_dict(resumed["loss_weights"], device)
+            if resumed["real_pool"] is not None:
+                checkpoint.load_into(rb, resumed["real_pool"], "real pool")
+                checkpoint.load_into(pool, resumed["model_pool"], "model pool")
+        except checkpoint.CheckpointError as e:
+            fail(f"--resume {args.resume}: {e}")
+        with torch.no_grad():
+            log_alpha.copy_(resumed["log_alpha"])
+        xi, window_stats = resumed["xi"].to(device), resumed["window_stats"].to(device)
+        elites = resumed["elites"].to(device)
+        rollout_gen.set_state(resumed["rollout_gen"])
+        start_step, last_eval_step = resumed["global_step"], resumed["last_eval_step"]
+        seconds, epoch_updates = resumed["seconds"], resumed["epoch_updates"]
+        next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
+        if resumed["real_pool"] is None:  # empty pools: collect as many real steps as at the start, with the policy
+            learning_starts = start_step + args.learning_starts
+    alpha = log_alpha.exp().detach()  # a tensor, so that reading it never waits for the device
 
-        if learning:
-            with torch.no_grad():
-                action, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
-            action = action[0].cpu().numpy()
-        else:
-            action = env.action_space.sample()
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        # store s_{t+1} (the true last observation also at a truncation, which bootstraps) and
-        # `terminated`; the next stored transition starts from the reset observation
-        rb.add(obs[None], next_obs[None], action[None], [reward], [terminated])
-        if terminated or truncated:
-            writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
-            writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
-            progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.1f}", refresh=False)
-            obs, _ = env.reset()
-        else:
-            obs = next_obs
+    def save_checkpoint(global_step: int):
+        """Everything the loop needs to go on after env step `global_step` (README: Checkpoints)."""
+        state = {name: module.state_dict() for name, module in modules.items()}
+        checkpoint.save(dict(state, script="maper_mbpo.py", args=asdict(args), run_name=run_name, global_step=global_step,
+                             last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
+                             epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
+                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
+                             rng=checkpoint.rng_states(**generators()), rollout_gen=rollout_gen.get_state(),
+                             real_pool=rb.state_dict() if args.save_buffer else None,
+                             model_pool=pool.state_dict() if args.save_buffer else None), checkpoint_path)
 
-        if learning:
-            t0 = time.time()
-            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
-            for _ in range(args.updates_per_step):
-                batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
-                w = batch.weights
-                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
-                                                           args.gamma, args.td_reward)
-                component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
-                qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                q_optimizer.zero_grad()
-                qf_loss.backward()
-                q_optimizer.step()
-                epoch_updates += 1
+    if args.track:
+        import wandb
 
-                # actor and temperature, importance-weighted too (Algorithm 1, line 8)
-                qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                qf2.requires_grad_(False)
-                pi, log_pi = actor.get_action(batch.obs)
-                q1_pi, _, _ = qf1(batch.obs, pi)
-                q2_pi, _, _ = qf2(batch.obs, pi)
-                actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
-                actor_optimizer.zero_grad()
-                actor_loss.backward()
-                actor_optimizer.step()
-                qf1.requires_grad_(True)
-                qf2.requires_grad_(True)
-                if args.autotune:
-                    alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
-                    alpha_optimizer.zero_grad()
-                    alpha_loss.backward()
-                    alpha_optimizer.step()
-                    alpha = log_alpha.exp().detach()
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    # a resumed run drops whatever its earlier run logged after the checkpoint
+    writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+
+    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    obs, _ = env.reset(seed=None if resumed else args.seed)
+    if resumed:  # a fresh episode (README: Checkpoints), then every random state as saved
+        checkpoint.set_rng_states(resumed["rng"], **generators())
+    progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
+    global_step = start_step
+    with checkpoint.StopSignals() as stop:
+        try:
+            for global_step in range(start_step + 1, args.total_timesteps + 1):
+                epoch = (global_step - 1) // args.steps_per_epoch
+                learning = global_step > learning_starts
+                if learning and (global_step - learning_starts - 1) % args.model_train_frequency == 0:
+                    if learning_start_time is None:
+                        learning_start_time, learning_start_step = time.time(), global_step - 1
+                    # retrain the model on all real data, then a batch of branched rollouts from real states
+                    t0 = time.time()
+                    n = len(rb)
+                    inputs = torch.cat([rb.obs[:n], rb.actions[:n]], 1)
+                    targets = torch.cat([rb.rewards[:n, None], rb.next_obs[:n] - rb.obs[:n]], 1)
+                    elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets, args, model_rng)
+                    t1 = time.time()
+                    if horizon(args.rollout_schedule, epoch) != h:
+                        h = horizon(args.rollout_schedule, epoch)
+                        pool = resized(pool, model_pool_capacity(args, h))
+                    rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
+                            rollout_gen)
+                    seconds["model_training"] += t1 - t0
+                    seconds["rollouts"] += time.time() - t1
+                    writer.add_scalar("losses/model_train_loss", train_nll, global_step)
+                    writer.add_scalar("losses/model_holdout_loss", holdout_mse, global_step)
+                    writer.add_scalar("charts/model_epochs", model_epochs, global_step)
+                    writer.add_scalar("charts/rollout_horizon", h, global_step)
+                    writer.add_scalar("charts/model_pool_size", len(pool), global_step)
+
+                if global_step > args.learning_starts:  # random actions before, the policy after
+                    with torch.no_grad():
+                        action, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+                    action = action[0].cpu().numpy()
                 else:
-                    alpha_loss = torch.zeros((), device=device)
+                    action = env.action_space.sample()
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                # store s_{t+1} (the true last observation also at a truncation, which bootstraps) and
+                # `terminated`; the next stored transition starts from the reset observation
+                rb.add(obs[None], next_obs[None], action[None], [reward], [terminated])
+                if terminated or truncated:
+                    writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+                    writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+                    progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.1f}", refresh=False)
+                    obs, _ = env.reset()
+                else:
+                    obs = next_obs
 
-                with torch.no_grad():
-                    for p, tp in zip(online_params, target_params):
-                        tp.lerp_(p, args.tau)
-                    # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
-                    if args.replay != "uniform":
-                        sigma = priorities(delta_q, squared, xi, args.replay).cpu().numpy()
-                        if n_real:
-                            rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
-                        if n_model:
-                            pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
-                    loss_weights.add(component_losses)
-                    window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
-                        torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
-                        squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+                if learning:
+                    t0 = time.time()
+                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                    for _ in range(args.updates_per_step):
+                        batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
+                        w = batch.weights
+                        delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
+                                                                   args.gamma, args.td_reward)
+                        component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                        qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                        q_optimizer.zero_grad()
+                        qf_loss.backward()
+                        q_optimizer.step()
+                        epoch_updates += 1
 
-                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                    xi_values = loss_weights.end_window()
-                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                    for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
-                        writer.add_scalar(name, value, global_step)
-                    for c, value in zip(components, xi_values):
-                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                    writer.add_scalar("charts/beta", beta, global_step)
-                    sps = (global_step - args.learning_starts) / max(time.time() - learning_start_time, 1e-9)
-                    writer.add_scalar("charts/SPS", sps, global_step)
-                    window_stats.zero_()
-            seconds["sac_updates"] += time.time() - t0
+                        # actor and temperature, importance-weighted too (Algorithm 1, line 8)
+                        qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                        qf2.requires_grad_(False)
+                        pi, log_pi = actor.get_action(batch.obs)
+                        q1_pi, _, _ = qf1(batch.obs, pi)
+                        q2_pi, _, _ = qf2(batch.obs, pi)
+                        actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
+                        actor_optimizer.zero_grad()
+                        actor_loss.backward()
+                        actor_optimizer.step()
+                        qf1.requires_grad_(True)
+                        qf2.requires_grad_(True)
+                        if args.autotune:
+                            alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
+                            alpha_optimizer.zero_grad()
+                            alpha_loss.backward()
+                            alpha_optimizer.step()
+                            alpha = log_alpha.exp().detach()
+                        else:
+                            alpha_loss = torch.zeros((), device=device)
 
-        if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:
-            for name, value in seconds.items():  # wall-clock of this epoch's parts
-                writer.add_scalar(f"time/{name}_s", value, global_step)
-            if epoch_updates:  # SAC updates alone, sampling and priority updates included
-                writer.add_scalar("charts/gradient_steps_per_second", epoch_updates / seconds["sac_updates"], global_step)
-            seconds, epoch_updates = dict.fromkeys(seconds, 0.0), 0
-        if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-            returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
-            writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
-            next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
-        progress.update(1)
-    progress.close()
+                        with torch.no_grad():
+                            for p, tp in zip(online_params, target_params):
+                                tp.lerp_(p, args.tau)
+                            # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
+                            if args.replay != "uniform":
+                                sigma = priorities(delta_q, squared, xi, args.replay).cpu().numpy()
+                                if n_real:
+                                    rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
+                                if n_model:
+                                    pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
+                            loss_weights.add(component_losses)
+                            window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
+                                torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
+                                squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
 
-    if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:
-        returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
-        writer.add_scalar("eval/episodic_return", np.mean(returns), args.total_timesteps)
-    if args.save_model:
-        path = f"runs/{run_name}/{args.exp_name}.pt"
-        torch.save({"actor": actor.state_dict(), "qf1": qf1.state_dict(), "qf2": qf2.state_dict(),
-                    "log_alpha": log_alpha.detach().cpu(), "model": model.state_dict(), "elites": elites.cpu(),
-                    "actor_optimizer": actor_optimizer.state_dict(), "q_optimizer": q_optimizer.state_dict(),
-                    "model_optimizer": model_optimizer.state_dict(), "args": asdict(args)}, path)
-        print(f"model saved to {path}", file=sys.stderr)
+                        if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                            xi_values = loss_weights.end_window()
+                            xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                            for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                                writer.add_scalar(name, value, global_step)
+                            for c, value in zip(components, xi_values):
+                                writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                            writer.add_scalar("charts/beta", beta, global_step)
+                            sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                            writer.add_scalar("charts/SPS", sps, global_step)
+                            window_stats.zero_()
+                    seconds["sac_updates"] += time.time() - t0
+
+                if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:
+                    for name, value in seconds.items():  # wall-clock of this epoch's parts
+                        writer.add_scalar(f"time/{name}_s", value, global_step)
+                    if epoch_updates:  # SAC updates alone, sampling and priority updates included
+                        writer.add_scalar("charts/gradient_steps_per_second", epoch_updates / seconds["sac_updates"], global_step)
+                    seconds, epoch_updates = dict.fromkeys(seconds, 0.0), 0
+                if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
+                    returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
+                    writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+                    next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+                progress.update(1)
+                if args.checkpoint_frequency and global_step % args.checkpoint_frequency == 0:
+                    save_checkpoint(global_step)
+                if stop.received:
+                    break
+            progress.close()
+            if stop.received:
+                if checkpointing:
+                    save_checkpoint(global_step)
+                raise SystemExit(stop.exit_code)
+
+            if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:  # the final policy
+                returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
+                writer.add_scalar("eval/episodic_return", np.mean(returns), args.total_timesteps)
+                last_eval_step = args.total_timesteps
+            if checkpointing:
+                save_checkpoint(global_step)
+                print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
+        except (Exception, KeyboardInterrupt) as e:  # the state as it is, for a look or a --resume
+            if checkpointing:
+                save_checkpoint(global_step - 1)
+            where = f"maper_mbpo.py: stopped at step {global_step}" + (
+                f", checkpoint in {checkpoint_path}" if checkpointing else "")
+            if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
+                raise SystemExit(f"{where}: {e}") from None
+            print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
+            raise
+        finally:
+            writer.close()
+            env.close()
+            eval_env.close()
+            if stop.received:
+                print(f"maper_mbpo.py: stopped by {stop.received} at step {global_step}"
+                      + (f"; resume with --resume {checkpoint_path}" if checkpointing else " (no checkpoint: "
+                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)
     print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)
-    env.close()
-    eval_env.close()
-    writer.close()

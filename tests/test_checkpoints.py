@@ -1,6 +1,7 @@
 """Checkpoints and resumes: a resumed run goes on exactly, bad checkpoints are refused before anything
 runs, and a run stopped by SIGTERM leaves a checkpoint it can resume from."""
 
+import dataclasses
 import os
 import shutil
 import signal
@@ -17,6 +18,7 @@ from gymnasium.envs.classic_control.pendulum import PendulumEnv
 import common.checkpoint
 from conftest import ROOT
 from helpers import SMOKE, run_in_process, run_script, scalars
+from test_mbpo import SMOKE as MBPO_SMOKE
 
 SCRIPTS = ["maper_sac.py", "maper_td3.py"]
 
@@ -46,7 +48,7 @@ def keep_checkpoints(monkeypatch, folder):
 
     def save_and_keep(state, path):
         save(state, path)
-        shutil.copy(path, folder / f"at{state['iteration']}.pt")
+        shutil.copy(path, folder / f"at{state['global_step']}.pt")
 
     monkeypatch.setattr(common.checkpoint, "save", save_and_keep)
 
@@ -195,3 +197,23 @@ def test_a_resumed_rainbow_run_logs_what_the_uninterrupted_run_logged(tmp_path, 
     final_whole = torch.load(tmp_path / "a" / "runs" / "r" / "maper_rainbow.pt", weights_only=True)
     final_resumed = torch.load(tmp_path / "b" / "runs" / "r" / "maper_rainbow.pt", weights_only=True)
     assert_same_state(final_whole, final_resumed, skip=("train_seconds", "/args/"))
+
+
+def test_a_resumed_mbpo_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypatch):
+    # MBPO takes only the envs it has a termination function for: Pendulum-v1 becomes the fixed-start one here
+    monkeypatch.setitem(gym.registry, "Pendulum-v1", dataclasses.replace(gym.spec("Pendulum-v1"),
+                                                                         entry_point=FixedStartPendulum))
+    flags = [*MBPO_SMOKE, "--loss-window", "15", "--save-buffer", "--run-name", "m", "--checkpoint-frequency", "400"]
+    (tmp_path / "a").mkdir()
+    keep_checkpoints(monkeypatch, tmp_path)
+    run_in_process("maper_mbpo.py", tmp_path / "a", *flags)
+    (tmp_path / "b").mkdir()
+    run_in_process("maper_mbpo.py", tmp_path / "b", *flags, "--resume", str(tmp_path / "at400.pt"))
+    whole, resumed = scalars(tmp_path / "a" / "runs" / "m"), scalars(tmp_path / "b" / "runs" / "m")
+    for key in ("losses/qf_loss", "losses/actor_loss", "charts/xi_r", "losses/model_train_loss",
+                "losses/model_holdout_loss", "charts/model_pool_size", "charts/episodic_return"):
+        assert len(resumed[key]) > 0 and resumed[key] == whole[key][-len(resumed[key]):], key
+    assert len(resumed["losses/model_train_loss"]) == 2  # the model trained again at steps 401 and 501
+    final_whole = torch.load(tmp_path / "a" / "runs" / "m" / "maper_mbpo.pt", weights_only=True)
+    final_resumed = torch.load(tmp_path / "b" / "runs" / "m" / "maper_mbpo.pt", weights_only=True)
+    assert_same_state(final_whole, final_resumed, skip=("/seconds/", "/args/"))
