@@ -37,7 +37,8 @@ def run_in_process(script: str, cwd, *flags):
     try:
         runpy.run_path(str(ROOT / script), run_name="__main__")
     except SystemExit as e:
-        assert e.code in (None, 0), e.code
+        if e.code not in (None, 0):
+            raise
     finally:
         sys.argv = old_argv
         os.chdir(old_cwd)

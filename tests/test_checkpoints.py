@@ -15,6 +15,7 @@ import pytest
 import torch
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
+import common
 import common.checkpoint
 from conftest import ROOT
 from helpers import SMOKE, run_in_process, run_script, scalars
@@ -217,3 +218,26 @@ def test_a_resumed_mbpo_run_logs_what_the_uninterrupted_run_logged(tmp_path, mon
     final_whole = torch.load(tmp_path / "a" / "runs" / "m" / "maper_mbpo.pt", weights_only=True)
     final_resumed = torch.load(tmp_path / "b" / "runs" / "m" / "maper_mbpo.pt", weights_only=True)
     assert_same_state(final_whole, final_resumed, skip=("/seconds/", "/args/"))
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_refused_priority_stops_the_run_in_one_line_with_a_checkpoint_and_the_log_closed(tmp_path, monkeypatch,
+                                                                                           script):
+    class DivergingBuffer(common.ReplayBuffer):  # the critic "diverges" at the 30th gradient step
+        calls = 0
+
+        def update_priorities(self, indices, sigma):
+            DivergingBuffer.calls += 1
+            super().update_priorities(indices, sigma * np.nan if DivergingBuffer.calls == 30 else sigma)
+
+    monkeypatch.setattr(common, "ReplayBuffer", DivergingBuffer)
+    with pytest.raises(SystemExit) as stopped:
+        run_in_process(script, tmp_path, *SMOKE, "--replay", "per", "--model-heads", "none", "--eval-episodes", "0",
+                       "--run-name", "d", "--checkpoint-frequency", "100")
+    message = str(stopped.value.code)  # printed as the one line on stderr, exit status 1
+    assert message.startswith(f"{script}: stopped at step 300, checkpoint in runs/d/{script[:-3]}.pt: refusing to "
+                              "store 32 invalid priorities"), message
+    assert "\n" not in message
+    saved = torch.load(tmp_path / "runs" / "d" / f"{script[:-3]}.pt", weights_only=True)
+    assert saved["global_step"] == 299  # the last finished step; the networks as they were at the error
+    assert len(scalars(tmp_path / "runs" / "d")["losses/qf_loss"]) == 2  # the burst at 250 (two windows of 10)
