@@ -170,7 +170,7 @@ def test_sigterm_writes_a_checkpoint_that_resumes(tmp_path, script):
 # which those on an episode boundary after learning starts are kept; no no-op starts, so that every
 # episode starts from the same frame and a resumed run's fresh episode is the one the whole run played
 RAINBOW = ["--env-id", "ALE/Breakout-v5", "--total-timesteps", "450", "--learning-starts", "100", "--n-step", "3",
-           "--buffer-size", "1000", "--batch-size", "8", "--hidden-size", "32", "--loss-window", "15", "--target-network-frequency", "50",
+           "--buffer-size", "300", "--batch-size", "8", "--hidden-size", "32", "--loss-window", "15", "--target-network-frequency", "50",
            "--eval-episodes", "0", "--no-cuda", "--run-name", "r", "--checkpoint-frequency", "1", "--save-buffer"]
 
 
