@@ -110,15 +110,11 @@ def test_resuming_restores_the_saved_state_exactly(tmp_path, monkeypatch, script
     assert again["last_eval_step"] == 450  # the final evaluation ran
 
 
-def checkpoint_of(script, tmp_path, *flags):
-    run_script(script, tmp_path, *SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--run-name", "c",
-               "--save-model", *flags)
-    return tmp_path / "runs" / "c" / f"{script[:-3]}.pt"
-
-
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
-    good = checkpoint_of(script, tmp_path)
+    flags = [*SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--save-model"]
+    run_in_process(script, tmp_path, *flags, "--run-name", "c")
+    good = tmp_path / "runs" / "c" / f"{script[:-3]}.pt"
     state = torch.load(good, weights_only=True)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
@@ -130,13 +126,13 @@ def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
     cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], f"is a checkpoint of {other}"),
              (other_shapes, [], "checkpoint's actor does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
              (good, ["--env-id", "MountainCarContinuous-v0"], "--env-id 'Pendulum-v1' (now 'MountainCarContinuous-v0')"),
-             (good, ["--learning-rate", "0.01"], "--learning-rate")]
-    for i, (path, flags, message) in enumerate(cases):
+             (good, ["--learning-rate", "0.01"], "--learning-rate"), (good, ["--run-name", "x"], "continues run 'c'")]
+    for i, (path, more, message) in enumerate(cases):
         cwd = tmp_path / f"case{i}"
         cwd.mkdir()
-        result = run_script(script, cwd, *SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--save-model",
-                            "--resume", str(path), *flags, check=False)
-        assert result.returncode == 1 and message in result.stderr, (message, result.stderr[-1500:])
+        with pytest.raises(SystemExit) as refused:  # fail(): exit status 1, the message on stderr
+            run_in_process(script, cwd, *flags, "--resume", str(path), *more)
+        assert message in str(refused.value.code), (message, refused.value.code)
         assert not (cwd / "runs").exists()  # nothing was started or written
 
 

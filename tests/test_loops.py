@@ -159,3 +159,91 @@ def test_the_logged_beta_rises_linearly_to_one(tmp_path, script):
     assert len(events) == 16
     for step, beta in events:  # beta_0 + (1 - beta_0) * step / T, at the burst's step
         assert beta == pytest.approx(0.3 + 0.7 * step / 600, rel=1e-6)
+
+
+# ---------------------------------------------------------------- Rainbow
+class RainbowRecorder:
+    """Rainbow's loop, watched at the gradient clip (after backward, before the step: the networks are
+    still those the batch's errors came from) and at the sum tree, which the script's own replay uses."""
+
+    def __init__(self, weight_factor: float = 1.0):
+        self.weight_factor, self.expected, self.gradients = weight_factor, None, []
+        self.priority_updates = self.loss_additions = 0
+
+    def on_clip(self, parameters):
+        ns = sys.modules["__main__"].__dict__
+        args = ns["args"]
+        with torch.no_grad():
+            errors, _ = ns["losses"](ns["q_network"], ns["target_network"], ns["batch"], ns["support"], args.td_reward,
+                                     args.v_min, args.v_max)
+        self.expected = dict(errors=errors, xi=ns["xi"].clone(), batch=ns["batch"])
+        self.gradients.append([p.grad.clone() for p in ns["q_network"].parameters() if p.grad is not None])
+
+    def on_tree_update(self, tree, indices, values):
+        ns = sys.modules["__main__"].__dict__
+        if self.expected is None or not np.array_equal(indices, self.expected["batch"].slots):
+            return  # a write or a completed window, not a priority update
+        args, expected = ns["args"], self.expected
+        sigma = ns["priorities"](expected["errors"], expected["xi"], args.replay).numpy().astype(np.float64)
+        np.testing.assert_allclose(values, (sigma + args.per_eps) ** args.per_alpha, rtol=1e-6)
+        self.priority_updates += 1
+
+    def on_losses(self, losses):
+        expected = self.expected
+        torch.testing.assert_close(losses, (expected["batch"].weights * expected["errors"]).mean(1), **TOLERANCE)
+        self.loss_additions += 1
+        self.expected = None  # the step is over
+
+
+def install_rainbow(monkeypatch, recorder: RainbowRecorder):
+    class RecordingTree(common.SumTree):
+        def update(self, indices, priorities):
+            recorder.on_tree_update(self, np.asarray(indices), np.asarray(priorities, dtype=np.float64))
+            super().update(indices, priorities)
+
+    class RecordingLossWeights(common.DynamicLossWeights):
+        def add(self, losses):
+            recorder.on_losses(losses)
+            super().add(losses)
+
+    clip = torch.nn.utils.clip_grad_norm_
+
+    def recording_clip(parameters, *a, **kw):
+        parameters = list(parameters)
+        recorder.on_clip(parameters)
+        return clip(parameters, *a, **kw)
+
+    importance_weights = common.importance_weights
+    monkeypatch.setattr(common, "SumTree", RecordingTree)
+    monkeypatch.setattr(common, "DynamicLossWeights", RecordingLossWeights)
+    monkeypatch.setattr(common, "importance_weights", lambda *a: recorder.weight_factor * importance_weights(*a))
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recording_clip)
+
+
+RAINBOW = ["--env-id", "ALE/Pong-v5", "--total-timesteps", "300", "--learning-starts", "100", "--n-step", "3",
+           "--buffer-size", "1000", "--batch-size", "8", "--hidden-size", "32", "--loss-window", "10",
+           "--eval-episodes", "0", "--no-cuda", "--run-name", "r"]
+
+
+@pytest.mark.parametrize("replay,heads", [("per", "none"), ("maper", "both")])
+def test_rainbow_stores_the_scripts_priorities_and_feeds_the_loss_weights(tmp_path, monkeypatch, replay, heads):
+    recorder = RainbowRecorder()
+    install_rainbow(monkeypatch, recorder)
+    run_in_process("maper_rainbow.py", tmp_path, *RAINBOW, "--replay", replay, "--model-heads", heads)
+    assert recorder.priority_updates == recorder.loss_additions == 200  # one per step from 101 to 300
+    events = scalars(tmp_path / "runs" / "r", with_steps=True)["charts/beta"]
+    assert len(events) == 20 and all(beta == pytest.approx(0.4 + 0.6 * step / 300, rel=1e-6) for step, beta in events)
+
+
+def test_rainbows_losses_are_importance_weighted(tmp_path, monkeypatch):
+    """Doubling the importance weights doubles the first step's gradients (before the clip)."""
+    gradients = []
+    for factor in (1.0, 2.0):
+        recorder = RainbowRecorder(weight_factor=factor)
+        install_rainbow(monkeypatch, recorder)
+        run_in_process("maper_rainbow.py", tmp_path, *RAINBOW, "--total-timesteps", "101", "--run-name", f"w{factor}")
+        monkeypatch.undo()
+        gradients.append(recorder.gradients)
+    assert len(gradients[0]) == len(gradients[1]) == 1
+    for g, g2 in zip(gradients[0][0], gradients[1][0]):
+        torch.testing.assert_close(g2, 2 * g, rtol=1e-5, atol=1e-8)

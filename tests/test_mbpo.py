@@ -48,22 +48,17 @@ def test_smoke_every_replay_mode_trains_model_and_sac(tmp_path, replay, heads):
     mbpo.MaCN(3, 1, (32, 32), heads in ("both", "reward"), heads in ("both", "transition")).load_state_dict(saved["qf1"])
 
 
-def test_same_seed_gives_the_same_returns(tmp_path):
-    returns = []
-    for name in ("a", "b"):
-        run_script("maper_mbpo.py", tmp_path, *SMOKE, "--run-name", name)
-        returns.append(scalars(tmp_path / "runs" / name)["eval/episodic_return"])
-    assert returns[0] == returns[1]
-
-
-def test_evaluating_does_not_change_the_training_run(tmp_path):
-    logged = []
-    for name, evals in (("with", "1"), ("without", "0")):
+def test_same_seed_gives_the_same_run_and_evaluating_does_not_change_it(tmp_path):
+    logged = {}
+    for name, evals in (("a", "1"), ("b", "1"), ("no_eval", "0")):
         run_script("maper_mbpo.py", tmp_path, *SMOKE, "--run-name", name, "--eval-episodes", evals)
-        logged.append(scalars(tmp_path / "runs" / name))
-    assert len(logged[0]["eval/episodic_return"]) == 2 and "eval/episodic_return" not in logged[1]
-    for key in ("charts/episodic_return", "losses/qf_loss", "losses/actor_loss", "losses/model_train_loss"):
-        assert logged[0][key] == logged[1][key], key
+        logged[name] = scalars(tmp_path / "runs" / name)
+    assert len(logged["a"]["eval/episodic_return"]) == 2 and "eval/episodic_return" not in logged["no_eval"]
+    for key in ("charts/episodic_return", "losses/qf_loss", "losses/actor_loss", "losses/model_train_loss",
+                "eval/episodic_return"):
+        assert logged["a"][key] == logged["b"][key], key
+        if key != "eval/episodic_return":  # evaluating draws nothing from the training run's random streams
+            assert logged["a"][key] == logged["no_eval"][key], key
 
 
 def test_model_loss_is_the_gaussian_nll():

@@ -77,24 +77,17 @@ def test_pybullet_humanoid_runs_with_gradient_steps(tmp_path, script):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_same_seed_gives_the_same_returns(tmp_path, script):
-    returns = []
-    for name in ("a", "b"):
-        run_script(script, tmp_path, *SMOKE, "--seed", "3", "--run-name", name, "--eval-frequency", "0")
-        logged = scalars(tmp_path / "runs" / name)
-        returns.append(logged["charts/episodic_return"] + logged["eval/episodic_return"])
-    assert len(returns[0]) == 4 and returns[0] == returns[1]
-
-
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_evaluating_does_not_change_the_training_run(tmp_path, script):
-    logged = []
-    for name, evals in (("with", "1"), ("without", "0")):  # with: evaluations at 300 and 600
-        run_script(script, tmp_path, *SMOKE, "--seed", "2", "--run-name", name, "--eval-episodes", evals)
-        logged.append(scalars(tmp_path / "runs" / name))
-    assert len(logged[0]["eval/episodic_return"]) == SMOKE_EVALS and "eval/episodic_return" not in logged[1]
-    for key in ("charts/episodic_return", "losses/qf_loss", "losses/actor_loss"):
-        assert logged[0][key] == logged[1][key], key
+def test_same_seed_gives_the_same_run_and_evaluating_does_not_change_it(tmp_path, script):
+    logged = {}
+    for name, evals in (("a", "1"), ("b", "1"), ("no_eval", "0")):  # a, b: evaluations at 300 and 600
+        run_script(script, tmp_path, *SMOKE, "--seed", "3", "--run-name", name, "--eval-episodes", evals)
+        logged[name] = scalars(tmp_path / "runs" / name)
+    assert len(logged["a"]["eval/episodic_return"]) == SMOKE_EVALS and "eval/episodic_return" not in logged["no_eval"]
+    assert len(logged["a"]["charts/episodic_return"]) == 3
+    for key in ("charts/episodic_return", "losses/qf_loss", "losses/actor_loss", "eval/episodic_return"):
+        assert logged["a"][key] == logged["b"][key], key
+        if key != "eval/episodic_return":  # evaluating draws nothing from the training run's random streams
+            assert logged["a"][key] == logged["no_eval"][key], key
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
