@@ -12,6 +12,7 @@ import torch
 
 import common
 from helpers import SMOKE, run_in_process, scalars
+from test_mbpo import SMOKE as MBPO_SMOKE
 
 TOLERANCE = dict(rtol=1e-6, atol=1e-7)
 
@@ -247,3 +248,103 @@ def test_rainbows_losses_are_importance_weighted(tmp_path, monkeypatch):
     assert len(gradients[0]) == len(gradients[1]) == 1
     for g, g2 in zip(gradients[0][0], gradients[1][0]):
         torch.testing.assert_close(g2, 2 * g, rtol=1e-5, atol=1e-8)
+
+
+# ---------------------------------------------------------------- MBPO
+class MBPORecorder:
+    """MBPO's loop samples each batch from two pools, so it is watched at the critics' optimizer step
+    (the networks still those the batch's errors came from), with the random state of the moment the
+    batch was drawn put back for the recomputation."""
+
+    def __init__(self, weight_factor: float = 1.0):
+        self.weight_factor, self.rng, self.expected, self.previous, self.gradients = weight_factor, None, None, None, []
+        self.priority_updates = self.loss_additions = 0
+
+    def on_critic_step(self, optimizer):
+        ns = sys.modules["__main__"].__dict__
+        args, now = ns["args"], torch.get_rng_state()
+        torch.set_rng_state(self.rng)  # as it was when the loop computed its errors
+        with torch.no_grad():
+            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
+                                                      ns["alpha"], ns["batch"], args.gamma, args.td_reward)
+        torch.set_rng_state(now)
+        step = dict(batch=ns["batch"], delta_q=delta_q, squared=squared, xi=ns["xi"].clone(), n_real=ns["n_real"],
+                    online=[p.detach().clone() for p in ns["online_params"]],
+                    target=[p.detach().clone() for p in ns["target_params"]])
+        if self.previous is not None:  # theta' += tau (theta - theta') after every step
+            for old_target, new_target, online in zip(self.previous["target"], step["target"], step["online"]):
+                torch.testing.assert_close(new_target, old_target + args.tau * (online - old_target), **TOLERANCE)
+        self.expected = self.previous = step
+
+    def on_priorities(self, pool_name, indices, sigma):
+        ns, step = sys.modules["__main__"].__dict__, self.expected
+        expected = ns["priorities"](step["delta_q"], step["squared"], step["xi"], ns["args"].replay).numpy()
+        part = slice(0, step["n_real"]) if pool_name == "real" else slice(step["n_real"], None)
+        np.testing.assert_array_equal(indices, step["batch"].indices[part])  # each pool gets its own slots back
+        np.testing.assert_allclose(sigma, expected[part], rtol=1e-6)
+        self.priority_updates += 1
+
+    def on_losses(self, losses):
+        step = self.expected
+        torch.testing.assert_close(losses, (step["batch"].weights * step["squared"]).mean(2).sum(1), **TOLERANCE)
+        self.loss_additions += 1
+
+
+def install_mbpo(monkeypatch, recorder: MBPORecorder):
+    class RecordingBuffer(common.ReplayBuffer):
+        def sample(self, batch_size, beta=1.0):
+            batch = super().sample(batch_size, beta)
+            recorder.rng = torch.get_rng_state()  # the model pool is sampled last, just before the errors
+            return batch._replace(weights=batch.weights * recorder.weight_factor)
+
+        def update_priorities(self, indices, sigma):
+            recorder.on_priorities("real" if self is sys.modules["__main__"].__dict__["rb"] else "model", indices, sigma)
+            super().update_priorities(indices, sigma)
+
+    class RecordingLossWeights(common.DynamicLossWeights):
+        def add(self, losses):
+            recorder.on_losses(losses)
+            super().add(losses)
+
+    adam_step = torch.optim.Adam.step
+
+    def recording_step(self, *a, **kw):
+        ns = sys.modules["__main__"].__dict__
+        if self is ns.get("q_optimizer"):
+            recorder.on_critic_step(self)
+        if self in (ns.get("q_optimizer"), ns.get("actor_optimizer"), ns.get("alpha_optimizer")):
+            recorder.gradients.append([p.grad.clone() for group in self.param_groups for p in group["params"]])
+        return adam_step(self, *a, **kw)
+
+    monkeypatch.setattr(common, "ReplayBuffer", RecordingBuffer)
+    monkeypatch.setattr(common, "DynamicLossWeights", RecordingLossWeights)
+    monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
+
+
+@pytest.mark.parametrize("replay,heads", [("per", "none"), ("maper", "both")])
+def test_mbpo_stores_the_scripts_priorities_in_each_pool_and_feeds_the_loss_weights(tmp_path, monkeypatch, replay,
+                                                                                    heads):
+    recorder = MBPORecorder()
+    install_mbpo(monkeypatch, recorder)
+    run_in_process("maper_mbpo.py", tmp_path, *MBPO_SMOKE, "--replay", replay, "--model-heads", heads, "--per-beta",
+                   "0.4", "--eval-episodes", "0", "--run-name", "m")
+    assert recorder.loss_additions == 800 and recorder.priority_updates == 2 * 800  # both pools at every step
+    events = scalars(tmp_path / "runs" / "m", with_steps=True)["charts/beta"]
+    assert len(events) == 80 and all(beta == pytest.approx(0.4 + 0.6 * step / 600, rel=1e-6) for step, beta in events)
+    if heads == "both":
+        assert not torch.allclose(recorder.expected["xi"], torch.ones(3))
+
+
+def test_mbpos_losses_are_importance_weighted(tmp_path, monkeypatch):
+    gradients = []
+    for factor in (1.0, 2.0):
+        recorder = MBPORecorder(weight_factor=factor)
+        install_mbpo(monkeypatch, recorder)
+        run_in_process("maper_mbpo.py", tmp_path, *MBPO_SMOKE, "--total-timesteps", "201", "--updates-per-step", "1",
+                       "--eval-episodes", "0", "--run-name", f"w{factor}")
+        monkeypatch.undo()
+        gradients.append(recorder.gradients)
+    assert len(gradients[0]) == len(gradients[1]) == 3  # one step: critics, actor, temperature
+    for plain, doubled in zip(*gradients):
+        for g, g2 in zip(plain, doubled):
+            torch.testing.assert_close(g2, 2 * g, rtol=1e-5, atol=1e-8)
