@@ -110,22 +110,33 @@ def test_resuming_restores_the_saved_state_exactly(tmp_path, monkeypatch, script
     assert again["last_eval_step"] == 450  # the final evaluation ran
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
+# per script: a short run's flags, its first network, and another env it would accept
+SHORT = {"maper_sac.py": ([*SMOKE, "--total-timesteps", "300", "--eval-episodes", "0"], "actor", "MountainCarContinuous-v0"),
+         "maper_td3.py": ([*SMOKE, "--total-timesteps", "300", "--eval-episodes", "0"], "actor", "MountainCarContinuous-v0"),
+         "maper_rainbow.py": (["--env-id", "ALE/Pong-v5", "--total-timesteps", "110", "--learning-starts", "100",
+                               "--n-step", "3", "--buffer-size", "200", "--batch-size", "8", "--hidden-size", "32",
+                               "--eval-episodes", "0", "--no-cuda"], "q_network", "ALE/Breakout-v5"),
+         "maper_mbpo.py": ([*MBPO_SMOKE, "--total-timesteps", "201", "--eval-episodes", "0"], "actor", "Hopper-v5")}
+
+
+@pytest.mark.parametrize("script", SHORT)
 def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
-    flags = [*SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--save-model"]
+    flags, network, other_env = SHORT[script]
+    flags = [*flags, "--save-model"]
     run_in_process(script, tmp_path, *flags, "--run-name", "c")
     good = tmp_path / "runs" / "c" / f"{script[:-3]}.pt"
     state = torch.load(good, weights_only=True)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
-    other = "maper_rainbow.py"
+    other = "maper_rainbow.py" if script != "maper_rainbow.py" else "maper_sac.py"
     other_script = tmp_path / "other.pt"
     torch.save(dict(state, script=other), other_script)
     other_shapes = tmp_path / "shapes.pt"
-    torch.save(dict(state, actor={k: v[:1] for k, v in state["actor"].items()}), other_shapes)
+    torch.save(dict(state, **{network: {k: v[:1] for k, v in state[network].items()}}), other_shapes)
+    env_id = flags[flags.index("--env-id") + 1]
     cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], f"is a checkpoint of {other}"),
-             (other_shapes, [], "checkpoint's actor does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
-             (good, ["--env-id", "MountainCarContinuous-v0"], "--env-id 'Pendulum-v1' (now 'MountainCarContinuous-v0')"),
+             (other_shapes, [], f"checkpoint's {network} does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
+             (good, ["--env-id", other_env], f"--env-id {env_id!r} (now {other_env!r})"),
              (good, ["--learning-rate", "0.01"], "--learning-rate"), (good, ["--run-name", "x"], "continues run 'c'")]
     for i, (path, more, message) in enumerate(cases):
         cwd = tmp_path / f"case{i}"
