@@ -289,21 +289,33 @@ def priorities(delta_q, squared, xi, replay: str):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
-def evaluate(actor, env, episodes: int, seed: int, device) -> list:
-    """Returns of `episodes` episodes of the policy without exploration noise; episode i starts from
-    reset(seed=seed + i), so every evaluation of a run sees the same start states."""
-    returns = []
+def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
+    """`episodes` episodes of the policy without exploration noise; episode i starts from
+    reset(seed=seed + i), so every evaluation of a run sees the same start states. Per episode: the return, the discounted return
+    sum_t gamma^t r_t, and the critics' estimate of it at the start, min(Q1, Q2)(s_0, a_0) (over- or
+    under-estimation, Figure 1(c); an episode cut by the time limit is discounted as it stands)."""
+    returns, discounted, q_estimates = [], [], []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
-        done, total = False, 0.0
+        rewards, done = [], False
         while not done:
             with torch.no_grad():
-                action = actor(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+                state = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
+                action = actor(state)
+                if not rewards:  # the episode's first state and action
+                    q_estimates.append(torch.min(qf1(state, action)[0], qf2(state, action)[0]).item())
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
-            total += float(reward)
+            rewards.append(float(reward))
             done = terminated or truncated
-        returns.append(total)
-    return returns
+        returns.append(sum(rewards))
+        discounted.append(float(np.sum(np.array(rewards) * gamma ** np.arange(len(rewards)))))
+    return dict(returns=returns, discounted=discounted, q_estimates=q_estimates)
+
+
+def log_evaluation(writer, evaluation: dict, step: int) -> None:
+    writer.add_scalar("eval/episodic_return", np.mean(evaluation["returns"]), step)
+    writer.add_scalar("eval/discounted_return", np.mean(evaluation["discounted"]), step)
+    writer.add_scalar("eval/q_estimate", np.mean(evaluation["q_estimates"]), step)
 
 
 if __name__ == "__main__":
@@ -505,8 +517,9 @@ if __name__ == "__main__":
                     train_seconds += time.time() - burst_start
 
                 if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-                    returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)
-                    writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+                    evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
+                                          args.gamma)
+                    log_evaluation(writer, evaluation, global_step)
                     next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
                 progress.update(args.num_envs)
                 if args.checkpoint_frequency and global_step % args.checkpoint_frequency < args.num_envs:
@@ -520,8 +533,9 @@ if __name__ == "__main__":
                 raise SystemExit(stop.exit_code)
 
             if args.eval_episodes > 0 and last_eval_step != global_step:
-                returns = evaluate(actor, eval_env, args.eval_episodes, args.seed + 10_000, device)  # the final policy
-                writer.add_scalar("eval/episodic_return", np.mean(returns), global_step)
+                evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
+                                      args.gamma)  # the final policy
+                log_evaluation(writer, evaluation, global_step)
                 last_eval_step = global_step
             if checkpointing:
                 save_checkpoint(iteration)

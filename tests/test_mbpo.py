@@ -20,7 +20,7 @@ SMOKE = ["--env-id", "Pendulum-v1", "--total-timesteps", "600", "--learning-star
          "--eval-episodes", "1", "--no-cuda"]
 KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "charts/gradient_steps_per_second",
         "losses/qf_loss", "losses/actor_loss", "losses/alpha", "losses/alpha_loss", "losses/td_error", "charts/xi_q",
-        "charts/beta", "charts/q_estimate", "eval/episodic_return", "losses/model_train_loss",
+        "charts/beta", "charts/q_estimate", "eval/episodic_return", "eval/q_estimate", "eval/discounted_return", "losses/model_train_loss",
         "losses/model_holdout_loss", "charts/model_epochs", "charts/rollout_horizon", "charts/model_pool_size",
         "time/model_training_s", "time/rollouts_s", "time/sac_updates_s"}
 MODES = [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("maper", "both"), ("maper", "reward"),

@@ -15,7 +15,7 @@ from helpers import (SMOKE, SMOKE_EVALS, SMOKE_GRADIENT_STEPS, SMOKE_WINDOWS, ch
 
 KEYS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "charts/gradient_steps_per_second",
         "losses/qf_loss", "losses/actor_loss",
-        "losses/td_error", "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return"}
+        "losses/td_error", "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return", "eval/q_estimate", "eval/discounted_return"}
 SCRIPTS = {  # script: (its extra log keys, actor updates in a smoke run)
     "maper_sac.py": ({"losses/alpha", "losses/alpha_loss"}, SMOKE_GRADIENT_STEPS),
     "maper_td3.py": (set(), SMOKE_GRADIENT_STEPS // 2),  # the delayed policy update: every 2nd critic update
@@ -125,3 +125,41 @@ def test_bad_input_is_refused_at_start_up(tmp_path, script, flags, message):
 def test_td3_refuses_a_zero_policy_frequency(tmp_path):
     result = run_script("maper_td3.py", tmp_path, "--env-id", "Pendulum-v1", "--policy-frequency", "0", check=False)
     assert result.returncode != 0 and "--policy-frequency must be >= 1" in result.stderr
+
+
+class ThreeStepEnv(gym.Env):
+    """Reward 1, 2, 4 at the three steps of every episode, then termination."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.full(3, self.t, np.float32), float(2 ** (self.t - 1)), self.t == 3, False, {}
+
+
+class StateCritic(torch.nn.Module):
+    """Q(s, a) = q + 10 s[0]: q at the start state (zeros), 10 t more at step t."""
+
+    def __init__(self, q: float):
+        super().__init__()
+        self.q = q
+
+    def forward(self, obs, actions):
+        return self.q + 10 * obs[:, 0], None, None
+
+
+@pytest.mark.parametrize("script", [*SCRIPTS, "maper_mbpo.py"])
+def test_evaluation_measures_the_discounted_return_and_the_q_estimate_at_the_start(script):
+    module = importlib.import_module(script[:-3])
+    env = ThreeStepEnv()
+    actor = module.Actor(3, env.action_space, (8,))
+    evaluation = module.evaluate(actor, StateCritic(5.0), StateCritic(3.0), env, 2, 0, "cpu", gamma=0.5)
+    assert evaluation["returns"] == [7.0, 7.0]
+    assert evaluation["discounted"] == [1 + 0.5 * 2 + 0.25 * 4] * 2
+    assert evaluation["q_estimates"] == [3.0, 3.0]  # min(Q1, Q2) at s_0 only
