@@ -92,3 +92,28 @@ def test_a_run_that_died_is_resumed_from_its_checkpoint(tmp_path):
     assert record["returncode"] == 0 and record["resumed_from"] == 250 and f"--resume {saved}" in record["command"]
     assert [step for step, _ in record["curve"]] == [300]  # the evaluation at the end of the resumed run
     assert not saved.exists()  # --delete-checkpoints: gone once the run has finished
+
+
+def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    # mode a: TD error 1, 4, 3, 1.5 (peak 4 at step 200, below 2 at step 400); mode b: 1, 1, 0.4 (below 0.5 at 300)
+    td = {"a": [1.0, 4.0, 3.0, 1.5], "b": [1.0, 1.0, 0.4, 0.4]}
+    for mode in td:
+        for seed in (1, 2):
+            writer = SummaryWriter(tmp_path / "runs" / f"Env-v0__{mode}__{seed}")
+            for i, value in enumerate(td[mode]):
+                writer.add_scalar("losses/td_error", value, 100 * (i + 1))
+            for step, q, g in ((200, 10.0 + seed, 8.0), (400, 9.0, 9.0 + seed)):
+                writer.add_scalar("eval/q_estimate", q, step)
+                writer.add_scalar("eval/discounted_return", g, step)
+                writer.add_scalar("eval/episodic_return", 100.0 * seed, step)
+            writer.close()
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "figure1.py"), "--out", str(tmp_path),
+                             "--smooth", "1", "--at", "200", "400"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = (tmp_path / "figure1.md").read_text().splitlines()
+    # Q - G: at 200 the seeds' means 11.5 - 8; at 400 9 - 10.5; final return the mean of 100 and 200
+    assert rows[2] == "| a | 2 | 400 | +3.5 | -1.5 | 150.0 |"
+    assert rows[3] == "| b | 2 | 300 | +3.5 | -1.5 | 150.0 |"
+    assert (tmp_path / "figure1.png").stat().st_size > 10_000

@@ -1,0 +1,135 @@
+"""The paper's Figure 1(b) and 1(c) from a benchmarks/run.py results folder of maper_sac.py or maper_td3.py.
+
+(b) the errors of the sampled batches against env steps, per mode, mean over seeds with the seeds' range
+    shaded, log scale: the TD error (losses/td_error, the mean squared delta_Q of each update window),
+    and for modes with model heads the reward and transition errors (dashed, dotted);
+(c) the critics' estimate at the start of the evaluation episodes (eval/q_estimate, solid) against the
+    discounted return those episodes got (eval/discounted_return, dashed), per mode.
+Beside figure1.png it writes figure1.md with the numbers the figure is read by: per mode, the first env
+step at which the (smoothed) TD error falls below half its peak, and Q estimate minus discounted return at
+given steps. It reads the TensorBoard logs in --out/runs (run folders named {env}__{mode}__{seed}).
+
+  python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_figure1 --at 50000 100000 150000
+"""
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+ERRORS = {"losses/td_error": "TD", "losses/reward_error": "reward", "losses/transition_error": "transition"}
+STYLES = {"losses/td_error": "-", "losses/reward_error": "--", "losses/transition_error": ":"}
+
+
+def read_runs(out: Path) -> dict:
+    """{mode: [scalars of each seed's run]}, scalars as {tag: (steps, values)}."""
+    runs = defaultdict(list)
+    for run_dir in sorted((out / "runs").iterdir()):
+        parts = run_dir.name.split("__")
+        if len(parts) != 3:
+            continue
+        events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+        events.Reload()
+        runs[parts[1]].append({tag: (np.array([e.step for e in events.Scalars(tag)]),
+                                     np.array([e.value for e in events.Scalars(tag)])) for tag in events.Tags()["scalars"]})
+    return dict(runs)
+
+
+def smooth(values: np.ndarray, width: int) -> np.ndarray:
+    """Trailing moving average over `width` points (fewer at the start)."""
+    if width <= 1:
+        return values
+    sums = np.cumsum(np.insert(values, 0, 0.0))
+    counts = np.minimum(np.arange(1, len(values) + 1), width)
+    return (sums[1:] - sums[np.maximum(np.arange(1, len(values) + 1) - width, 0)]) / counts
+
+
+def across_seeds(seed_runs: list, tag: str, width: int = 1):
+    """Steps common to every seed, and the mean, min and max over seeds of the (smoothed) series."""
+    series = [run[tag] for run in seed_runs if tag in run]
+    if not series:
+        return None
+    length = min(len(steps) for steps, _ in series)
+    steps = series[0][0][:length]
+    values = np.array([smooth(v[:length], width) for _, v in series])
+    return steps, values.mean(0), values.min(0), values.max(0)
+
+
+def half_peak_step(steps: np.ndarray, values: np.ndarray):
+    """The first step after the peak at which the series is below half the peak, or None."""
+    peak = int(np.argmax(values))
+    below = np.flatnonzero(values[peak:] < values[peak] / 2)
+    return int(steps[peak + below[0]]) if below.size else None
+
+
+def gap_at(steps: np.ndarray, q: np.ndarray, g: np.ndarray, step: int):
+    """Q estimate minus discounted return at the evaluation nearest `step` (None if none is within 5%)."""
+    i = int(np.argmin(np.abs(steps - step)))
+    return float(q[i] - g[i]) if abs(int(steps[i]) - step) <= 0.05 * step else None
+
+
+def summary(runs: dict, width: int, at: list) -> list:
+    lines = ["| mode | seeds | TD error below half its peak at step | " + " | ".join(f"Q - G at {s:,}" for s in at)
+             + " | final eval return |", "|---|---|---|" + "---|" * (len(at) + 1)]
+    for mode, seed_runs in runs.items():
+        td = across_seeds(seed_runs, "losses/td_error", width)
+        half = half_peak_step(td[0], td[1]) if td else None
+        gaps = []
+        q, g = across_seeds(seed_runs, "eval/q_estimate"), across_seeds(seed_runs, "eval/discounted_return")
+        for step in at:
+            gap = gap_at(q[0], q[1], g[1], step) if q and g else None
+            gaps.append("n/a" if gap is None else f"{gap:+.1f}")
+        final = across_seeds(seed_runs, "eval/episodic_return")
+        final = "n/a" if final is None else f"{final[1][-1]:.1f}"
+        half = "never" if half is None else f"{half:,}"
+        lines.append(f"| {mode} | {len(seed_runs)} | {half} | " + " | ".join(gaps) + f" | {final} |")
+    return lines
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True, help="a benchmarks/run.py results folder")
+    parser.add_argument("--smooth", type=int, default=10, help="update windows in the moving average of panel (b)")
+    parser.add_argument("--at", type=int, nargs="*", default=[50_000, 100_000, 150_000],
+                        help="env steps at which figure1.md gives Q estimate minus discounted return")
+    args = parser.parse_args()
+    runs = read_runs(args.out)
+    if not runs:
+        parser.error(f"no run folders ({{env}}__{{mode}}__{{seed}}) in {args.out / 'runs'}")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_b, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
+    for color, (mode, seed_runs) in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"], runs.items()):
+        for tag, name in ERRORS.items():
+            curve = across_seeds(seed_runs, tag, args.smooth)
+            if curve is not None:
+                steps, mean, low, high = curve
+                ax_b.plot(steps, mean, STYLES[tag], color=color, label=f"{mode}: {name} error")
+                ax_b.fill_between(steps, low, high, color=color, alpha=0.15)
+        for tag, style, name in (("eval/q_estimate", "-", "Q estimate"), ("eval/discounted_return", "--", "discounted return")):
+            curve = across_seeds(seed_runs, tag)
+            if curve is not None:
+                steps, mean, low, high = curve
+                ax_c.plot(steps, mean, style, color=color, marker=".", label=f"{mode}: {name}")
+                ax_c.fill_between(steps, low, high, color=color, alpha=0.15)
+    ax_b.set(yscale="log", xlabel="environment steps", ylabel="mean squared error of the sampled batches",
+             title="(b) errors of the sampled transitions")
+    ax_c.set(xlabel="environment steps", ylabel="at the evaluation episodes' start",
+             title="(c) Q estimate against the discounted return")
+    for ax in (ax_b, ax_c):
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(args.out / "figure1.png", dpi=120)
+    lines = summary(runs, args.smooth, args.at)
+    (args.out / "figure1.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
