@@ -2,8 +2,10 @@
 
 Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
 each run's TensorBoard scalars, and writes to --out:
-  records/{run}.json  written the moment a run ends: its command, exit code, wall-clock time, git
-                commit, and what the tables need (evaluations, training returns, speeds); small, meant
+  runs/{run}/run.json  the run's provenance: exact command, git commit and dirty flag, versions of python,
+                torch, gymnasium and the env packages, host, CPU count, device, start and end, exit code
+  records/{run}.json  written the moment a run ends: the same provenance, wall-clock time, and what the
+                tables need (evaluations, training returns, speeds); small, meant
                 to be committed. A run with a record of exit code 0 is skipped when the same command is
                 issued again, so a sweep can span several sessions; a run that died is resumed from the
                 checkpoint it left in runs/ (when --extra asks for checkpoints: --checkpoint-frequency N,
@@ -29,8 +31,10 @@ import argparse
 import csv
 import json
 import os
+import platform
 import shlex
 import shutil
+import socket
 import subprocess
 import sys
 import threading
@@ -76,6 +80,25 @@ def git_commit() -> str:
         return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     commit = git("rev-parse", "HEAD") or "unknown"
     return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "mujoco", "ale-py", "tyro")
+
+
+def environment() -> dict:
+    """Where the runs ran: versions of python and of the packages the scripts use, host, CPU, device."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    cuda = torch.cuda.is_available()
+    return dict(python=platform.python_version(), packages={name: installed(name) for name in PACKAGES},
+                host=socket.gethostname(), platform=platform.platform(), cpus=os.cpu_count(),
+                device=torch.cuda.get_device_name(0) if cuda else "cpu")
 
 
 def summarise(run_dir: Path) -> dict:
@@ -164,10 +187,14 @@ def main():
         run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
         if code == 0 and args.delete_checkpoints:
             saved.unlink(missing_ok=True)
-        record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], command=shlex.join(command),
-                      commit=commit, start=time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(start)),
-                      resumed_from=resumed_from,
-                      **{k: run[k] for k in ("returncode", "wall_s", "sps", "gps", "curve", "train_returns")})
+        stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))  # noqa: E731
+        provenance = dict(command=shlex.join(command), commit=commit.removesuffix("+dirty"), dirty=commit.endswith("+dirty"),
+                          **where, start=stamp(start), end=stamp(time.time()), returncode=code, resumed_from=resumed_from)
+        if (out / "runs" / run["name"]).is_dir():  # the run's own folder: run.json beside its logs
+            (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
+        record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
+                      **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns")})
+        run.update(commit=provenance["commit"], dirty=provenance["dirty"])
         path = out / "records" / f"{run['name']}.json"
         path.with_suffix(".tmp").write_text(json.dumps(record))
         path.with_suffix(".tmp").replace(path)  # a record is whole or absent
@@ -179,7 +206,7 @@ def main():
     done = [run for run in runs if load_record(run)]
     if not args.report_only:
         todo = [run for run in runs if run not in done]
-        commit = git_commit()
+        commit, where = git_commit(), environment()
         print(f"{len(runs)} runs, {len(done)} already done, {len(todo)} to run, {args.workers} at a time, into {out}",
               flush=True)
         with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
@@ -195,7 +222,8 @@ def report(args, out: Path, runs: list):
         reached = [step for step, value in run["curve"] if args.threshold is not None and value >= args.threshold]
         run["steps_to_threshold"] = reached[0] if reached else None
 
-    columns = ["env_id", "mode", "seed", "final_eval", "steps_to_threshold", "sps", "gps", "wall_s", "returncode"]
+    columns = ["env_id", "mode", "seed", "final_eval", "steps_to_threshold", "sps", "gps", "wall_s", "returncode", "commit",
+               "dirty"]
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()

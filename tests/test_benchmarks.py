@@ -2,8 +2,10 @@
 issued twice (the second time it runs only what is missing)."""
 
 import json
+import platform
 import subprocess
 import sys
+from importlib.metadata import version
 
 import numpy as np
 import pytest
@@ -68,6 +70,14 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     record = json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text())
     assert record["returncode"] == 0 and record["seed"] == 1 and len(record["curve"]) == 1
     assert record["commit"] and "--replay uniform" in record["command"]
+    # provenance, beside the run's logs and in its record
+    provenance = json.loads((tmp_path / "runs" / "Pendulum-v1__uniform__1" / "run.json").read_text())
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    assert provenance["commit"] == record["commit"] == head and isinstance(provenance["dirty"], bool)
+    assert provenance["packages"]["torch"] == version("torch") and provenance["packages"]["gymnasium"] == version("gymnasium")
+    assert provenance["python"] == platform.python_version() and provenance["device"] == "cpu"
+    assert provenance["returncode"] == 0 and provenance["start"] <= provenance["end"] and provenance["host"]
+    assert provenance["command"] == record["command"]
     # a run that died left a folder and no record: it is started afresh, the finished one is skipped
     (tmp_path / "runs" / "Pendulum-v1__per__1").mkdir()
     (tmp_path / "runs" / "Pendulum-v1__per__1" / "stale").write_text("from the run that died")
@@ -77,6 +87,7 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     assert json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text()) == record
     rows = (tmp_path / "results.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[1].startswith("Pendulum-v1,uniform,1,") and rows[2].startswith("Pendulum-v1,per,1,")
+    assert rows[0].endswith(",commit,dirty") and head in rows[1] and head in rows[2]
 
 
 def test_a_run_that_died_is_resumed_from_its_checkpoint(tmp_path):
