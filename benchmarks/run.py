@@ -19,7 +19,8 @@ The three results files are rewritten each time a run ends.
 
 Runs are queued seed by seed with the modes innermost, so with --workers 1 the variants are
 interleaved in time, as speed comparisons need. `launch` is the only function that starts a run:
-replace it to send runs to a cluster (Ray, Slurm) and keep the rest.
+here (--backend local), as Ray tasks (--backend ray) or as Slurm jobs through submitit (--backend slurm);
+--workers is then the number of runs in flight at once.
 
 Example (the README's learning check):
   python benchmarks/run.py --script maper_sac.py --env-ids Pendulum-v1 --modes uniform per maper \
@@ -61,11 +62,52 @@ MODES = {
 }
 
 
-def launch(command: list, cwd: Path, log: Path, threads: int) -> int:
+def run_subprocess(command: list, cwd: str, log: str, threads: int) -> int:
     """Run one training run to completion with `threads` CPU threads; stdout and stderr go to `log`."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     with open(log, "w") as f:
         return subprocess.run(command, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT).returncode
+
+
+def threads_per_run(args) -> int:
+    """--cpus-per-run, or this machine's cores shared out between the --workers runs at once."""
+    return args.cpus_per_run or max(1, (os.cpu_count() or 1) // args.workers)
+
+
+def start_backend(args, out: Path):
+    """What `launch` needs to start runs on --backend: nothing (local), a Ray connection, a submitit executor."""
+    if args.backend == "ray":
+        import ray
+
+        if args.ray_address:  # join a running cluster ("auto": the one this node belongs to)
+            ray.init(address=args.ray_address, log_to_driver=False)
+        else:  # a cluster of this machine alone; Ray would start its workers at nice 15, and a run beside
+            os.environ.setdefault("RAY_worker_niceness", "0")  # other work would then crawl (measured: 15x)
+            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
+                     object_store_memory=100 * 2**20)
+        return ray.remote(run_subprocess)
+    if args.backend == "slurm":
+        import submitit
+
+        executor = submitit.AutoExecutor(folder=out / "slurm", cluster=args.slurm_cluster)
+        executor.update_parameters(timeout_min=args.slurm_time, cpus_per_task=threads_per_run(args),
+                                   gpus_per_node=int(args.gpus_per_run), slurm_partition=args.slurm_partition,
+                                   name="maper")
+        return executor
+    return None
+
+
+def launch(backend, args, command: list, cwd: Path, log: Path, threads: int) -> int:
+    """Run one training run to completion, here or on the cluster --backend names, and return its exit code.
+    The only function that knows how a run is started; it blocks until the run has ended."""
+    if args.backend == "ray":  # a task with the run's CPUs (and GPUs) reserved
+        import ray
+
+        task = backend.options(num_cpus=threads, num_gpus=args.gpus_per_run)
+        return ray.get(task.remote(command, str(cwd), str(log), threads))
+    if args.backend == "slurm":  # one Slurm job per run
+        return backend.submit(run_subprocess, command, str(cwd), str(log), threads).result()
+    return run_subprocess(command, str(cwd), str(log), threads)
 
 
 def read_scalars(run_dir: Path) -> dict:
@@ -130,6 +172,18 @@ def main():
     parser.add_argument("--threshold", type=float, default=None,
                         help="also report the first env step at which eval/episodic_return reached this")
     parser.add_argument("--report-only", action="store_true", help="read the runs already in --out, run nothing")
+    parser.add_argument("--backend", choices=["local", "ray", "slurm"], default="local",
+                        help="where runs go: subprocesses here (local), Ray tasks, or Slurm jobs through submitit. "
+                             "On a cluster --out and this repository must be at the same path on every node")
+    parser.add_argument("--ray-address", default=None,
+                        help="Ray: the cluster to join ('auto': the one this node is part of); default: start one here")
+    parser.add_argument("--cpus-per-run", type=int, default=None,
+                        help="CPU threads (and reserved cores) per run; default: the cores here / --workers")
+    parser.add_argument("--gpus-per-run", type=float, default=0, help="Ray and Slurm: GPUs reserved per run")
+    parser.add_argument("--slurm-partition", default=None)
+    parser.add_argument("--slurm-time", type=int, default=24 * 60, help="Slurm: minutes per job")
+    parser.add_argument("--slurm-cluster", default="slurm", choices=["slurm", "local"],
+                        help="local: submitit's local executor, the same jobs as subprocesses here (for tests)")
     parser.add_argument("--delete-checkpoints", action="store_true",
                         help="remove a run's checkpoint once the run has finished (checkpoints kept only to survive "
                              "interruptions, e.g. Rainbow's 0.7 GB with --save-buffer)")
@@ -182,8 +236,8 @@ def main():
             resumed_from = torch.load(saved, map_location="cpu", weights_only=True).get("global_step")
         else:
             shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
-        threads = max(1, (os.cpu_count() or 1) // args.workers)  # no oversubscribed cores
-        code = launch(command, out, out / "logs" / f"{run['name']}.log", threads)
+        threads = threads_per_run(args)  # no oversubscribed cores
+        code = launch(backend, args, command, out, out / "logs" / f"{run['name']}.log", threads)
         run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
         if code == 0 and args.delete_checkpoints:
             saved.unlink(missing_ok=True)
@@ -209,6 +263,7 @@ def main():
         commit, where = git_commit(), environment()
         print(f"{len(runs)} runs, {len(done)} already done, {len(todo)} to run, {args.workers} at a time, into {out}",
               flush=True)
+        backend = start_backend(args, out) if todo else None
         with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
             list(pool.map(run_one, todo))
     report(args, out, runs)

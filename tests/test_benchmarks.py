@@ -1,6 +1,7 @@
 """benchmarks/: the aggregate statistics against hand computations, and a sweep of run.py that is
 issued twice (the second time it runs only what is missing)."""
 
+import csv
 import json
 import platform
 import subprocess
@@ -128,3 +129,28 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
     assert rows[2] == "| a | 2 | 400 | +3.5 | -1.5 | 150.0 |"
     assert rows[3] == "| b | 2 | 300 | +3.5 | -1.5 | 150.0 |"
     assert (tmp_path / "figure1.png").stat().st_size > 10_000
+
+
+def results_without_timings(out) -> list:
+    with open(out / "results.csv") as f:
+        return [{k: v for k, v in row.items() if k in ("env_id", "mode", "seed", "final_eval", "returncode", "commit")}
+                for row in csv.DictReader(f)]
+
+
+def test_the_same_sweep_gives_the_same_results_on_every_backend(tmp_path):
+    """2 envs x 2 modes x 2 seeds of a few hundred steps, run here, as Ray tasks on a local Ray cluster
+    started by run.py, and as jobs of submitit's local executor (the Slurm backend without Slurm)."""
+    results = {}
+    for backend, options in (("local", []), ("ray", ["--backend", "ray"]),
+                             ("slurm", ["--backend", "slurm", "--slurm-cluster", "local", "--cpus-per-run", "1"])):
+        out = tmp_path / backend
+        command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids",
+                   "Pendulum-v1", "MountainCarContinuous-v0", "--modes", "uniform", "per", "--seeds", "1", "2",
+                   "--total-timesteps", "250", "--workers", "2", "--out", str(out), *options,
+                   "--extra=--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-frequency 50 "
+                   "--gradient-steps 5 --loss-window 5 --eval-episodes 1 --no-cuda"]
+        result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=900)
+        assert result.returncode == 0, (backend, result.stderr[-3000:])
+        results[backend] = results_without_timings(out)
+    assert len(results["local"]) == 8 and all(row["returncode"] == "0" for row in results["local"])
+    assert results["ray"] == results["local"] and results["slurm"] == results["local"]
