@@ -184,6 +184,8 @@ def main():
     parser.add_argument("--slurm-time", type=int, default=24 * 60, help="Slurm: minutes per job")
     parser.add_argument("--slurm-cluster", default="slurm", choices=["slurm", "local"],
                         help="local: submitit's local executor, the same jobs as subprocesses here (for tests)")
+    parser.add_argument("--retries", type=int, default=0, help="times a failed run is started again (from its "
+                        "checkpoint when it left one) before it is recorded as failed")
     parser.add_argument("--delete-checkpoints", action="store_true",
                         help="remove a run's checkpoint once the run has finished (checkpoints kept only to survive "
                              "interruptions, e.g. Rainbow's 0.7 GB with --save-buffer)")
@@ -230,20 +232,24 @@ def main():
     def run_one(run):
         start = time.time()
         saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the checkpoint a died run left, if any
-        command, resumed_from = run["command"], None
-        if saved.exists():
-            command = [*command, "--resume", str(saved)]
-            resumed_from = torch.load(saved, map_location="cpu", weights_only=True).get("global_step")
-        else:
-            shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
-        threads = threads_per_run(args)  # no oversubscribed cores
-        code = launch(backend, args, command, out, out / "logs" / f"{run['name']}.log", threads)
+        for attempt in range(1, args.retries + 2):  # a failed run is tried again, from its checkpoint if it left one
+            command, resumed_from = run["command"], None
+            if saved.exists():
+                command = [*command, "--resume", str(saved)]
+                resumed_from = torch.load(saved, map_location="cpu", weights_only=True).get("global_step")
+            else:
+                shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
+            threads = threads_per_run(args)  # no oversubscribed cores
+            code = launch(backend, args, command, out, out / "logs" / f"{run['name']}.log", threads)
+            if code == 0:
+                break
         run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
         if code == 0 and args.delete_checkpoints:
             saved.unlink(missing_ok=True)
         stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))  # noqa: E731
         provenance = dict(command=shlex.join(command), commit=commit.removesuffix("+dirty"), dirty=commit.endswith("+dirty"),
-                          **where, start=stamp(start), end=stamp(time.time()), returncode=code, resumed_from=resumed_from)
+                          **where, start=stamp(start), end=stamp(time.time()), returncode=code, resumed_from=resumed_from,
+                          attempts=attempt)
         if (out / "runs" / run["name"]).is_dir():  # the run's own folder: run.json beside its logs
             (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
         record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,

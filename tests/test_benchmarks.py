@@ -154,3 +154,10 @@ def test_the_same_sweep_gives_the_same_results_on_every_backend(tmp_path):
         results[backend] = results_without_timings(out)
     assert len(results["local"]) == 8 and all(row["returncode"] == "0" for row in results["local"])
     assert results["ray"] == results["local"] and results["slurm"] == results["local"]
+
+
+def test_a_failing_run_is_retried_and_then_recorded_as_failed(tmp_path):
+    out = sweep(tmp_path, "uniform", extra="--learning-rate -1", options=["--retries", "2"])  # refused at start-up
+    record = json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text())
+    assert record["returncode"] == 1 and record["attempts"] == 3 and "exit 1" in out
+    assert "--learning-rate" in (tmp_path / "logs" / "Pendulum-v1__uniform__1.log").read_text()
