@@ -3,9 +3,12 @@ issued twice (the second time it runs only what is missing)."""
 
 import csv
 import json
+import os
 import platform
+import signal
 import subprocess
 import sys
+import time
 from importlib.metadata import version
 
 import numpy as np
@@ -161,3 +164,23 @@ def test_a_failing_run_is_retried_and_then_recorded_as_failed(tmp_path):
     record = json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text())
     assert record["returncode"] == 1 and record["attempts"] == 3 and "exit 1" in out
     assert "--learning-rate" in (tmp_path / "logs" / "Pendulum-v1__uniform__1.log").read_text()
+
+
+def test_a_sweep_killed_half_way_finishes_when_issued_again(tmp_path):
+    command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids",
+               "Pendulum-v1", "--modes", "uniform", "per", "--seeds", "1", "--total-timesteps", "300", "--workers", "1",
+               "--out", str(tmp_path), f"--extra={FLAGS} --checkpoint-frequency 100 --save-buffer"]
+    sweep_process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)
+    first = tmp_path / "records" / "Pendulum-v1__uniform__1.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and not first.exists():
+        time.sleep(0.2)
+    os.killpg(sweep_process.pid, signal.SIGKILL)  # the runner and its run, at once: no record, maybe a checkpoint
+    sweep_process.wait()
+    done = json.loads(first.read_text())
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0 and "2 runs, 1 already done, 1 to run" in result.stdout, result.stdout[-2000:]
+    assert json.loads(first.read_text()) == done  # not run again
+    second = json.loads((tmp_path / "records" / "Pendulum-v1__per__1.json").read_text())
+    assert second["returncode"] == 0 and [step for step, _ in second["curve"]][-1] == 300
