@@ -67,6 +67,17 @@ def per_env_intervals(scores: dict, seed: int = 0) -> dict:
     return out
 
 
+def curve_interval(values: np.ndarray, reps: int = 2_000, seed: int = 0) -> tuple:
+    """A learning curve's mean over seeds at each step and its 95% percentile-bootstrap interval
+    (rliable, resampling seeds). values: (seeds, steps). Returns mean, low, high, each (steps,)."""
+    from rliable import library as rly
+
+    x = np.asarray(values, float)[:, None, :]  # (runs, 1 task, steps)
+    point, interval = rly.get_interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps=reps,
+                                                 random_state=np.random.RandomState(seed))
+    return point["c"], interval["c"][0], interval["c"][1]
+
+
 def score_matrices(scores: dict, normalise, envs: list, modes: list) -> dict:
     """{mode: (runs x envs) normalised scores} over the seeds that every env has for that mode."""
     matrices = {}

@@ -14,7 +14,7 @@ each run's TensorBoard scalars, and writes to --out:
                 after learning starts, wall-clock seconds (and
                 the first step at which the evaluation return reached --threshold)
   results.md    mean ± std over seeds per env and mode (and time per step relative to --ratio-to)
-  curves.png    eval/episodic_return against env steps, mean with the seed spread shaded
+  curves.png    eval/episodic_return against env steps, mean over seeds with its 95% bootstrap interval
 The three results files are rewritten each time a run ends.
 
 Runs are queued seed by seed with the modes innermost, so with --workers 1 the variants are
@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from aggregate import curve_interval
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -335,8 +336,9 @@ def report(args, out: Path, runs: list):
             length = min(len(c) for c in curves)
             steps = np.array([s for s, _ in curves[0][:length]])
             values = np.array([[v for _, v in c[:length]] for c in curves])
-            ax.plot(steps, values.mean(0), label=mode)
-            ax.fill_between(steps, values.mean(0) - values.std(0), values.mean(0) + values.std(0), alpha=0.2)
+            mean, low, high = curve_interval(values)
+            ax.plot(steps, mean, label=f"{mode} ({len(values)} seeds)")
+            ax.fill_between(steps, low, high, alpha=0.2)
         ax.set(title=env_id, xlabel="environment steps", ylabel="eval/episodic_return")
         ax.legend()
     fig.tight_layout()

@@ -184,3 +184,11 @@ def test_a_sweep_killed_half_way_finishes_when_issued_again(tmp_path):
     assert json.loads(first.read_text()) == done  # not run again
     second = json.loads((tmp_path / "records" / "Pendulum-v1__per__1.json").read_text())
     assert second["returncode"] == 0 and [step for step, _ in second["curve"]][-1] == 300
+
+
+def test_curve_interval_is_the_mean_over_seeds_with_a_bootstrap_band():
+    values = np.array([[0.0, 1.0, 2.0], [2.0, 1.0, 4.0]])  # two seeds, three steps
+    mean, low, high = aggregate.curve_interval(values)
+    np.testing.assert_allclose(mean, [1.0, 1.0, 3.0])
+    np.testing.assert_allclose(low, [0.0, 1.0, 2.0])  # resampling two seeds: both from one seed at worst
+    np.testing.assert_allclose(high, [2.0, 1.0, 4.0])
