@@ -85,6 +85,16 @@ class Recorder:
         self.loss_additions += 1
 
 
+def recording_loss_weights(recorder):
+    """DynamicLossWeights that show the recorder every step's losses before adding them."""
+    class RecordingLossWeights(common.DynamicLossWeights):
+        def add(self, losses):
+            recorder.on_losses(losses)
+            super().add(losses)
+
+    return RecordingLossWeights
+
+
 def install(monkeypatch, recorder: Recorder, record_gradients=False):
     class RecordingBuffer(common.ReplayBuffer):
         def sample(self, batch_size, beta=1.0):
@@ -98,13 +108,8 @@ def install(monkeypatch, recorder: Recorder, record_gradients=False):
             super().update_priorities(indices, sigma)
             recorder.after_priorities(self, indices, sigma)
 
-    class RecordingLossWeights(common.DynamicLossWeights):
-        def add(self, losses):
-            recorder.on_losses(losses)
-            super().add(losses)
-
     monkeypatch.setattr(common, "ReplayBuffer", RecordingBuffer)
-    monkeypatch.setattr(common, "DynamicLossWeights", RecordingLossWeights)
+    monkeypatch.setattr(common, "DynamicLossWeights", recording_loss_weights(recorder))
     if record_gradients:
         step = torch.optim.Adam.step
 
@@ -202,11 +207,6 @@ def install_rainbow(monkeypatch, recorder: RainbowRecorder):
             recorder.on_tree_update(self, np.asarray(indices), np.asarray(priorities, dtype=np.float64))
             super().update(indices, priorities)
 
-    class RecordingLossWeights(common.DynamicLossWeights):
-        def add(self, losses):
-            recorder.on_losses(losses)
-            super().add(losses)
-
     clip = torch.nn.utils.clip_grad_norm_
 
     def recording_clip(parameters, *a, **kw):
@@ -216,7 +216,7 @@ def install_rainbow(monkeypatch, recorder: RainbowRecorder):
 
     importance_weights = common.importance_weights
     monkeypatch.setattr(common, "SumTree", RecordingTree)
-    monkeypatch.setattr(common, "DynamicLossWeights", RecordingLossWeights)
+    monkeypatch.setattr(common, "DynamicLossWeights", recording_loss_weights(recorder))
     monkeypatch.setattr(common, "importance_weights", lambda *a: recorder.weight_factor * importance_weights(*a))
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recording_clip)
 
@@ -301,11 +301,6 @@ def install_mbpo(monkeypatch, recorder: MBPORecorder):
             recorder.on_priorities("real" if self is sys.modules["__main__"].__dict__["rb"] else "model", indices, sigma)
             super().update_priorities(indices, sigma)
 
-    class RecordingLossWeights(common.DynamicLossWeights):
-        def add(self, losses):
-            recorder.on_losses(losses)
-            super().add(losses)
-
     adam_step = torch.optim.Adam.step
 
     def recording_step(self, *a, **kw):
@@ -317,7 +312,7 @@ def install_mbpo(monkeypatch, recorder: MBPORecorder):
         return adam_step(self, *a, **kw)
 
     monkeypatch.setattr(common, "ReplayBuffer", RecordingBuffer)
-    monkeypatch.setattr(common, "DynamicLossWeights", RecordingLossWeights)
+    monkeypatch.setattr(common, "DynamicLossWeights", recording_loss_weights(recorder))
     monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
 
 
