@@ -136,7 +136,7 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
 
 def results_without_timings(out) -> list:
     with open(out / "results.csv") as f:
-        return [{k: v for k, v in row.items() if k in ("env_id", "mode", "seed", "final_eval", "returncode", "commit")}
+        return [{k: v for k, v in row.items() if k in ("env_id", "mode", "seed", "final_eval", "returncode")}
                 for row in csv.DictReader(f)]
 
 
