@@ -504,7 +504,7 @@ def resized(pool: ReplayBuffer, capacity: int) -> ReplayBuffer:
     (the rollout horizon changed, and with it the room that --model-retain-epochs epochs need)."""
     new = ReplayBuffer(capacity, pool.obs.shape[1:], pool.actions.shape[1:], pool.device, pool.prioritized,
                        pool.alpha, pool.eps, is_weight_norm=pool.is_weight_norm)
-    new.rng = pool.rng
+    new.rng, new.index_rng = pool.rng, pool.index_rng
     keep = min(len(pool), capacity)
     slots = (pool.pos - keep + np.arange(keep)) % pool.capacity  # oldest kept first
     index = torch.from_numpy(slots).to(pool.device)
@@ -522,8 +522,9 @@ def mixed_batch(rb: ReplayBuffer, pool: ReplayBuffer, n_real: int, n_model: int,
     parts = [p.sample(n, beta) for p, n in ((rb, n_real), (pool, n_model)) if n > 0]
     if len(parts) == 1:
         return parts[0]
+    indices = [p.indices for p in parts]  # numpy slots from a sum tree; uniform replay's are tensors
     return Batch(*(torch.cat(fields) for fields in zip(*(p[:6] for p in parts))),
-                 np.concatenate([p.indices for p in parts]))
+                 torch.cat(indices) if isinstance(indices[0], torch.Tensor) else np.concatenate(indices))
 
 
 def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: float, td_reward: str):
@@ -553,6 +554,12 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
     if s1 is not None:  # delta_T = T(s, a) - s', its square averaged over state dimensions
         squared.append(torch.stack([(s1 - batch.next_obs).square().mean(1), (s2 - batch.next_obs).square().mean(1)]))
     return delta_q, torch.stack(squared), q1
+
+
+@torch.no_grad()
+def soft_update(target_params, online_params, tau: float) -> None:
+    """Polyak averaging of the targets, θ' ← θ' + τ(θ − θ'), as one foreach kernel over all parameters."""
+    torch._foreach_lerp_(target_params, online_params, tau)
 
 
 def priorities(delta_q, squared, xi, replay: str):
@@ -639,12 +646,13 @@ if __name__ == "__main__":
     qf2_target.load_state_dict(qf2.state_dict())
     online_params = list(qf1.parameters()) + list(qf2.parameters())
     target_params = list(qf1_target.parameters()) + list(qf2_target.parameters())
-    q_optimizer = torch.optim.Adam(online_params, lr=args.learning_rate)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
+    q_optimizer = torch.optim.Adam(online_params, lr=args.learning_rate, fused=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True)
 
     target_entropy = -float(action_dim) if args.target_entropy is None else args.target_entropy
     log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
-    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate)
+    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True)
 
     model = Ensemble(obs_dim, action_dim, args.model_hidden_sizes, args.ensemble_size).to(device)
     model_optimizer = torch.optim.Adam(model.parameters(), lr=args.model_learning_rate)
@@ -675,7 +683,8 @@ if __name__ == "__main__":
                    model_optimizer=model_optimizer)
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
-        return dict(real_pool=rb.rng, model_pool=pool.rng, model=model_rng, action_space=env.action_space.np_random,
+        return dict(real_pool=rb.rng, real_pool_indices=rb.index_rng, model_pool=pool.rng,
+                    model_pool_indices=pool.index_rng, model=model_rng, action_space=env.action_space.np_random,
                     env=env.np_random)
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
@@ -811,8 +820,7 @@ if __name__ == "__main__":
                             alpha_loss = torch.zeros((), device=device)
 
                         with torch.no_grad():
-                            for p, tp in zip(online_params, target_params):
-                                tp.lerp_(p, args.tau)
+                            soft_update(target_params, online_params, args.tau)
                             # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
                             if args.replay != "uniform":
                                 sigma = priorities(delta_q, squared, xi, args.replay).cpu().numpy()

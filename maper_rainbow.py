@@ -68,8 +68,9 @@ class Args:
     """discount factor"""
     batch_size: int = 32
     """transitions per gradient step"""
-    learning_starts: int = 5_000
-    """agent steps of uniformly random actions before learning starts"""
+    learning_starts: int = 1_600
+    """agent steps of uniformly random actions before learning starts (DER's 1,600; the paper's Table B.1
+    says 5,000 for its 2M-step runs: see the README's Decisions)"""
     learning_rate: float = 1e-4
     """Adam learning rate"""
     adam_eps: float = 1.5e-4

@@ -294,6 +294,12 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
     return delta_q, torch.stack(squared), q1
 
 
+@torch.no_grad()
+def soft_update(target_params, online_params, tau: float) -> None:
+    """Polyak averaging of the targets, θ' ← θ' + τ(θ − θ'), as one foreach kernel over all parameters."""
+    torch._foreach_lerp_(target_params, online_params, tau)
+
+
 def priorities(delta_q, squared, xi, replay: str):
     """Raw priority sigma_i per sampled transition, averaged over the twin critics.
     PER: |delta_Q| (Schaul et al.). MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
@@ -377,12 +383,13 @@ if __name__ == "__main__":
     qf2_target.load_state_dict(qf2.state_dict())
     online_params = list(qf1.parameters()) + list(qf2.parameters())
     target_params = list(qf1_target.parameters()) + list(qf2_target.parameters())
-    q_optimizer = torch.optim.Adam(online_params, lr=args.learning_rate)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
+    q_optimizer = torch.optim.Adam(online_params, lr=args.learning_rate, fused=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True)
 
     target_entropy = -float(action_dim)
     log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
-    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate)
+    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True)
 
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
                       prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps, seed=args.seed,
@@ -399,7 +406,7 @@ if __name__ == "__main__":
                    actor_optimizer=actor_optimizer, alpha_optimizer=alpha_optimizer)
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
-        return dict(buffer=rb.rng, action_space=envs.action_space.np_random,
+        return dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
                     **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)})
 
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
@@ -512,8 +519,7 @@ if __name__ == "__main__":
                             alpha_loss = torch.zeros((), device=device)
 
                         with torch.no_grad():
-                            for p, tp in zip(online_params, target_params):
-                                tp.lerp_(p, args.tau)
+                            soft_update(target_params, online_params, args.tau)
                             # Algorithm 1, line 9: new priorities of the sampled transitions
                             if args.replay != "uniform":
                                 rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay))

@@ -281,6 +281,12 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch, gamma: 
     return delta_q, torch.stack(squared), q1
 
 
+@torch.no_grad()
+def soft_update(target_params, online_params, tau: float) -> None:
+    """Polyak averaging of the targets, θ' ← θ' + τ(θ − θ'), as one foreach kernel over all parameters."""
+    torch._foreach_lerp_(target_params, online_params, tau)
+
+
 def priorities(delta_q, squared, xi, replay: str):
     """Raw priority sigma_i per sampled transition, averaged over the twin critics.
     PER: |delta_Q| (Schaul et al.). MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
@@ -364,8 +370,9 @@ if __name__ == "__main__":
     qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
     qf1_target.load_state_dict(qf1.state_dict())
     qf2_target.load_state_dict(qf2.state_dict())
-    q_optimizer = torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=args.learning_rate)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
+    q_optimizer = torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.learning_rate, fused=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True)
     online_params = [*actor.parameters(), *qf1.parameters(), *qf2.parameters()]
     target_params = [*actor_target.parameters(), *qf1_target.parameters(), *qf2_target.parameters()]
 
@@ -385,7 +392,7 @@ if __name__ == "__main__":
     actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
-        return dict(buffer=rb.rng, action_space=envs.action_space.np_random,
+        return dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
                     **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)})
 
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
@@ -487,8 +494,7 @@ if __name__ == "__main__":
                             actor_optimizer.step()
                             qf1.requires_grad_(True)
                             with torch.no_grad():
-                                for p, tp in zip(online_params, target_params):
-                                    tp.lerp_(p, args.tau)
+                                soft_update(target_params, online_params, args.tau)
 
                         with torch.no_grad():
                             # Algorithm 1, line 9: new priorities of the sampled transitions

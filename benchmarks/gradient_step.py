@@ -10,10 +10,15 @@ actions), a 1e6 buffer holding 200k random transitions, on the CPU.
 
   python benchmarks/gradient_step.py --script maper_sac.py
   python benchmarks/gradient_step.py --script maper_td3.py --batch-size 100
+
+--baseline DIR also times the script of another checkout (e.g. `git worktree add /tmp/base 3da0402`), with
+that checkout's own common/, interleaved with this one mode by mode, and reports this step's time over
+the baseline's. A checkout without the script's `soft_update` is timed as those scripts ran: plain Adam
+and one lerp_ per parameter for the targets.
 """
 
 import argparse
-import importlib
+import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -22,43 +27,66 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import DynamicLossWeights, ReplayBuffer  # noqa: E402
-
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 OBS_DIM, ACTION_DIM = 44, 17
 MODES = {"uniform": ("uniform", "none"), "per": ("per", "none"), "maper": ("maper", "both")}
 
 
+def load_script(script: str, checkout: Path):
+    """`script` of `checkout` as a module, with the common/ of that checkout (each imported under its own
+    name; sys.modules is left as it was for the other checkout)."""
+    ours = {name: mod for name, mod in sys.modules.items() if name == "common" or name.startswith("common.")}
+    for name in ours:
+        del sys.modules[name]
+    sys.path.insert(0, str(checkout))
+    try:
+        spec = importlib.util.spec_from_file_location(f"{script[:-3]}_{abs(hash(str(checkout)))}", checkout / script)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        module.common = sys.modules["common"]  # that checkout's ReplayBuffer and DynamicLossWeights
+    finally:
+        sys.path.remove(str(checkout))
+        for name in [name for name in sys.modules if name == "common" or name.startswith("common.")]:
+            del sys.modules[name]
+        sys.modules.update(ours)
+    return module
+
+
 def make_agent(m, script: str, replay: str, heads: str, rb_seed: int, stored: int):
+    """The networks, optimizers and a buffer of 200k random transitions, as `m`'s training loop makes them."""
     torch.manual_seed(0)
+    new_style = hasattr(m, "soft_update")  # fused Adam and one foreach lerp for the targets
     space = gym.spaces.Box(-1, 1, (ACTION_DIM,))
     flags = dict(reward_head=heads == "both", transition_head=heads == "both")
     critics = [m.MaCN(OBS_DIM, ACTION_DIM, (400, 300), **flags) for _ in range(4)]
     for online, target in zip(critics[:2], critics[2:]):
         target.load_state_dict(online.state_dict())
     actor = m.Actor(OBS_DIM, space, (400, 300))
-    agent = dict(critics=critics, actor=actor, replay=replay, steps=0,
-                 q_opt=torch.optim.Adam([*critics[0].parameters(), *critics[1].parameters()], lr=1e-3),
-                 actor_opt=torch.optim.Adam(actor.parameters(), lr=1e-3))
+    adam = dict(lr=1e-3, fused=True) if new_style else dict(lr=1e-3)
+    agent = dict(m=m, critics=critics, actor=actor, replay=replay, steps=0, new_style=new_style,
+                 q_opt=torch.optim.Adam([*critics[0].parameters(), *critics[1].parameters()], **adam),
+                 actor_opt=torch.optim.Adam(actor.parameters(), **adam))
     if script == "maper_td3.py":
         agent["actor_target"] = m.Actor(OBS_DIM, space, (400, 300))
         agent["actor_target"].load_state_dict(actor.state_dict())
     else:
         agent["log_alpha"] = torch.zeros((), requires_grad=True)
-        agent["alpha_opt"] = torch.optim.Adam([agent["log_alpha"]], lr=1e-3)
+        agent["alpha_opt"] = torch.optim.Adam([agent["log_alpha"]], **adam)
     rng = np.random.default_rng(rb_seed)
-    rb = ReplayBuffer(1_000_000, (OBS_DIM,), (ACTION_DIM,), torch.device("cpu"), prioritized=replay != "uniform",
+    rb = m.common.ReplayBuffer(1_000_000, (OBS_DIM,), (ACTION_DIM,), torch.device("cpu"), prioritized=replay != "uniform",
                       alpha=0.7, seed=rb_seed)
     for _ in range(stored // 10_000):
         rb.add(rng.standard_normal((10_000, OBS_DIM)), rng.standard_normal((10_000, OBS_DIM)),
                rng.uniform(-1, 1, (10_000, ACTION_DIM)), rng.standard_normal(10_000), np.zeros(10_000))
     agent["rb"] = rb
     k = 1 + 2 * (heads == "both")
-    agent["xi"], agent["weights"] = torch.ones(k), DynamicLossWeights(k)
+    agent["xi"], agent["weights"] = torch.ones(k), m.common.DynamicLossWeights(k)
     return agent
 
 
-def gradient_step(m, script: str, a: dict, batch_size: int):
+def gradient_step(script: str, a: dict, batch_size: int):
+    m = a["m"]
     qf1, qf2, qf1_t, qf2_t = a["critics"]
     batch = a["rb"].sample(batch_size, 0.5)
     w = batch.weights
@@ -101,8 +129,11 @@ def gradient_step(m, script: str, a: dict, batch_size: int):
         alpha_loss.backward()
         a["alpha_opt"].step()
     with torch.no_grad():
-        for p, tp in zip(online, target):
-            tp.lerp_(p, 0.02)
+        if a["new_style"] and online:
+            m.soft_update(target, online, 0.02)
+        else:
+            for p, tp in zip(online, target):
+                tp.lerp_(p, 0.02)
         if a["replay"] != "uniform":
             a["rb"].update_priorities(batch.indices, m.priorities(delta_q, squared, a["xi"], a["replay"]))
         a["weights"].add(component_losses)
@@ -117,23 +148,31 @@ def main():
     parser.add_argument("--rounds", type=int, default=30, help="rounds of --steps steps per mode")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--stored", type=int, default=200_000)
+    parser.add_argument("--baseline", type=Path, default=None, help="a checkout whose script to time alongside")
     args = parser.parse_args()
-    m = importlib.import_module(args.script[:-3])
-    agents = {name: make_agent(m, args.script, *flags, rb_seed=0, stored=args.stored) for name, flags in MODES.items()}
-    times = {name: [] for name in MODES}
+    scripts = {"": load_script(args.script, ROOT)}
+    if args.baseline is not None:
+        scripts["baseline "] = load_script(args.script, args.baseline.resolve())
+    agents = {prefix + name: make_agent(module, args.script, *flags, rb_seed=0, stored=args.stored)
+              for name, flags in MODES.items() for prefix, module in scripts.items()}
+    times = {name: [] for name in agents}
     for round_ in range(args.rounds + 2):  # the first two rounds warm up
         for name, agent in agents.items():
             start = time.perf_counter()
             for _ in range(args.steps):
-                gradient_step(m, args.script, agent, args.batch_size)
+                gradient_step(args.script, agent, args.batch_size)
             if round_ >= 2:
                 times[name].append((time.perf_counter() - start) / args.steps)
-    per = np.median(times["per"])
     print(f"`python benchmarks/gradient_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, batch {args.batch_size})\n")
-    print("| mode | ms per gradient step (median of rounds) | time / per |\n|---|---|---|")
+    print("| mode | ms per gradient step (median of rounds) | time / per |" + (" time / baseline |" if args.baseline else "")
+          + "\n|---|---|---|" + ("---|" if args.baseline else ""))
     for name, values in times.items():
-        print(f"| {name} | {np.median(values) * 1e3:.2f} | {np.median(values) / per:.3f} |")
+        prefix = "baseline " if name.startswith("baseline ") else ""
+        row = f"| {name} | {np.median(values) * 1e3:.2f} | {np.median(values) / np.median(times[prefix + 'per']):.3f} |"
+        if args.baseline:
+            row += f" {np.median(values) / np.median(times['baseline ' + name.removeprefix('baseline ')]):.3f} |"
+        print(row)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ class Batch(NamedTuple):
     next_obs: torch.Tensor  # the true next observation, also when the episode was truncated there
     terminations: torch.Tensor  # (B,) 1.0 only for a true terminal state: no bootstrap
     weights: torch.Tensor  # (B,) importance weights, Eq. (9); all 1 for uniform replay
-    indices: np.ndarray  # (B,) buffer slots, for update_priorities
+    indices: np.ndarray  # (B,) buffer slots, for update_priorities (uniform replay: a tensor on the device)
 
 
 class ReplayBuffer:
@@ -64,20 +64,40 @@ class ReplayBuffer:
         if is_weight_norm not in IS_WEIGHT_NORMS:
             raise ValueError(f"is_weight_norm must be one of {IS_WEIGHT_NORMS}, got {is_weight_norm!r}")
         self.is_weight_norm = is_weight_norm
+        device = torch.device(device)
         self.capacity, self.device, self.prioritized = capacity, device, prioritized
         self.alpha, self.eps = alpha, eps
-        f32 = dict(dtype=torch.float32, device=device)
-        self.obs = torch.zeros((capacity, *obs_shape), **f32)
-        self.next_obs = torch.zeros((capacity, *obs_shape), **f32)
-        self.actions = torch.zeros((capacity, *action_shape), **f32)
-        self.rewards = torch.zeros(capacity, **f32)
-        self.terminations = torch.zeros(capacity, **f32)
+        # one row per transition, [s | a | r | s' | terminated], and each field a view of its columns: a
+        # transition is written with one copy and a batch gathered with one index_select of whole rows
+        self.obs_shape, self.action_shape = tuple(obs_shape), tuple(action_shape)
+        obs_size, action_size = int(np.prod(obs_shape)), int(np.prod(action_shape))
+        width = 2 * obs_size + action_size + 2
+        if device.type == "cpu":  # numpy asks the kernel for huge pages for large arrays: fewer TLB misses
+            self.storage = torch.from_numpy(np.zeros((capacity, width), dtype=np.float32))  # when gathering rows
+        else:
+            self.storage = torch.zeros((capacity, width), dtype=torch.float32, device=device)
+        self._columns = []  # per field: first column, number of columns, shape of one entry
+        start = 0
+        for size, shape in ((obs_size, obs_shape), (action_size, action_shape), (1, ()), (obs_size, obs_shape), (1, ())):
+            self._columns.append((start, size, tuple(shape)))
+            start += size
+        self.obs, self.actions, self.rewards, self.next_obs, self.terminations = self._fields(self.storage)
         self.pos, self.size = 0, 0  # next slot to write, number of filled slots
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(seed)  # the stratified points of prioritised sampling
+        # uniform replay draws its indices where the data lives: no host-device copy per batch
+        self.index_rng = torch.Generator(device=device)
+        self.index_rng.manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
         if prioritized:
             self.tree = SumTree(capacity)
             self.max_sigma = 1.0  # largest raw priority sigma + eps seen so far; new transitions get it
         self._ones = {}  # cached all-ones weights per batch size, for uniform replay
+        self._arange = {}  # cached 0..B-1 per batch size, for stratified sampling
+
+    def _fields(self, rows: torch.Tensor) -> tuple:
+        """The five fields of a block of rows, as views of its columns (obs, actions, rewards, next_obs,
+        terminations)."""
+        return tuple(rows.select(1, start) if shape == () else rows.narrow(1, start, size) if len(shape) == 1
+                     else rows.narrow(1, start, size).view(len(rows), *shape) for start, size, shape in self._columns)
 
     def __len__(self) -> int:
         return self.size
@@ -86,9 +106,10 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict:
         """The filled slots, the write position and the priorities, as tensors on the CPU (for a
-        checkpoint; the sampling generator's state is saved with the run's other random states)."""
+        checkpoint; the sampling generators' states are saved with the run's other random states)."""
         state = dict(capacity=self.capacity, pos=self.pos, size=self.size,
-                     **{name: getattr(self, name)[: self.size].cpu() for name in self.STORES})
+                     **{name: getattr(self, name)[: self.size].cpu().clone(memory_format=torch.contiguous_format)
+                        for name in self.STORES})  # copies: a view would save the whole storage
         if self.prioritized:
             state.update(sums=torch.from_numpy(self.tree.sums.copy()), mins=torch.from_numpy(self.tree.mins.copy()),
                          max_sigma=self.max_sigma)
@@ -112,24 +133,33 @@ class ReplayBuffer:
             self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
             self.max_sigma = state["max_sigma"]
 
+    def _check_width(self, width: int) -> None:
+        if width != self.storage.shape[1]:
+            raise ValueError(f"a transition of {width} numbers does not fit this buffer's {self.storage.shape[1]} "
+                             f"(obs {self.obs_shape}, actions {self.action_shape})")
+
     def add(self, obs, next_obs, actions, rewards, terminations) -> None:
         """Store n transitions at once (a vector-env step, or a batch of model rollouts): every argument
         has a leading dimension n <= capacity, as numpy arrays or as tensors (kept on the device)."""
         n = len(rewards)
         if n > self.capacity:
             raise ValueError(f"cannot add {n} transitions at once to a buffer of capacity {self.capacity}")
+        fields = (obs, actions, rewards, next_obs, terminations)
+        wraps = self.pos + n > self.capacity
         slots = (self.pos + np.arange(n)) % self.capacity
-        index = torch.from_numpy(slots).to(self.device)
-        for store, value in (
-            (self.obs, obs),
-            (self.next_obs, next_obs),
-            (self.actions, actions),
-            (self.rewards, rewards),
-            (self.terminations, terminations),
-        ):
-            if not isinstance(value, torch.Tensor):
-                value = np.asarray(value)
-            store[index] = torch.as_tensor(value, dtype=torch.float32, device=self.device)
+        where = torch.from_numpy(slots).to(self.device) if wraps else slice(self.pos, self.pos + n)
+        if any(isinstance(value, torch.Tensor) for value in fields):  # e.g. model rollouts, on the device
+            rows = torch.cat([torch.as_tensor(value, dtype=torch.float32, device=self.device).reshape(n, -1)
+                              for value in fields], 1)
+            self._check_width(rows.shape[1])
+            self.storage[where] = rows
+        else:  # from an env on the host: one row array, then one copy to the device
+            parts = [np.reshape(value, (n, -1)) for value in fields]
+            self._check_width(sum(part.shape[1] for part in parts))
+            if self.device.type == "cpu" and not wraps:  # written straight into the storage
+                np.concatenate(parts, axis=1, out=self.storage.numpy()[where], casting="unsafe")
+            else:
+                self.storage[where] = torch.from_numpy(np.concatenate(parts, 1, dtype=np.float32)).to(self.device)
         if self.prioritized:  # Algorithm 1, line 4: a new transition gets the max priority so far
             self.tree.update(slots, np.full(n, self.max_sigma**self.alpha))
         self.pos = (self.pos + n) % self.capacity
@@ -138,24 +168,25 @@ class ReplayBuffer:
     def sample(self, batch_size: int, beta: float = 1.0) -> Batch:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
+        if batch_size not in self._arange:
+            self._arange[batch_size] = np.arange(batch_size)
+            self._ones[batch_size] = torch.ones(batch_size, device=self.device)
         if self.prioritized:
             # stratified proportional sampling, Eq. (8): one point uniformly in each of B equal
             # segments of the total mass, then the leaf whose prefix-sum interval holds it
             total = self.tree.total
-            points = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
+            points = (self._arange[batch_size] + self.rng.random(batch_size)) * (total / batch_size)
             indices = self.tree.find(np.minimum(points, np.nextafter(total, 0.0)))
             # Eq. (9), normalised by the buffer-wide or the batch's largest weight
-            weights = importance_weights(self.tree[indices], self.tree.min, beta, self.is_weight_norm)
-            weights = torch.as_tensor(weights, dtype=torch.float32).to(self.device)
+            weights = importance_weights(self.tree.sums[self.tree.capacity + indices], self.tree.min, beta,
+                                         self.is_weight_norm)
+            weights = torch.from_numpy(weights.astype(np.float32)).to(self.device)
+            index = torch.from_numpy(indices).to(self.device)
         else:
-            indices = self.rng.integers(0, self.size, size=batch_size)
-            if batch_size not in self._ones:
-                self._ones[batch_size] = torch.ones(batch_size, device=self.device)
+            index = indices = torch.randint(self.size, (batch_size,), generator=self.index_rng, device=self.device)
             weights = self._ones[batch_size]
-        index = torch.from_numpy(indices).to(self.device)
-        stores = (self.obs, self.actions, self.rewards, self.next_obs, self.terminations)
-        # index_select: 2-3x faster than store[index] for a CPU batch of rows
-        return Batch(*(store.index_select(0, index) for store in stores), weights, indices)
+        obs, actions, rewards, next_obs, terminations = self._fields(self.storage.index_select(0, index))
+        return Batch(obs, actions, rewards, next_obs, terminations, weights, indices)
 
     def update_priorities(self, indices: np.ndarray, sigma) -> None:
         """Store p_i = (sigma_i + eps)^alpha for the sampled slots (Eqs. 7-8). No-op for uniform replay."""

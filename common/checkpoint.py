@@ -26,20 +26,36 @@ class CheckpointError(Exception):
     """A checkpoint that cannot be resumed here; the message says why."""
 
 
-def rng_states(**generators: np.random.Generator) -> dict:
-    """The global random states (Python, numpy, torch on CPU and CUDA) and those of the named generators."""
+def _state(g):
+    return g.get_state() if isinstance(g, torch.Generator) else g.bit_generator.state
+
+
+def _set_state(g, state) -> None:
+    if isinstance(g, torch.Generator):
+        g.set_state(state)
+    else:
+        g.bit_generator.state = state
+
+
+def rng_states(**generators: np.random.Generator | torch.Generator) -> dict:
+    """The global random states (Python, numpy, torch on CPU and CUDA) and those of the named generators
+    (numpy or torch)."""
     legacy = np.random.get_state(legacy=False)
     state = dict(python=random.getstate(), torch=torch.get_rng_state(),
                  numpy=dict(legacy, state=dict(key=torch.from_numpy(legacy["state"]["key"].astype(np.int64)),
                                                pos=int(legacy["state"]["pos"]))),
-                 generators={name: g.bit_generator.state for name, g in generators.items()})
+                 generators={name: _state(g) for name, g in generators.items()})
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
 
 
-def set_rng_states(state: dict, **generators: np.random.Generator) -> None:
+def set_rng_states(state: dict, **generators: np.random.Generator | torch.Generator) -> None:
     """Restore what `rng_states` saved, into the global generators and the named ones."""
+    missing = sorted(set(generators) - set(state["generators"]))
+    if missing:
+        raise CheckpointError(f"the checkpoint holds no random state for {', '.join(missing)} (it was made by an "
+                              "older version of this script)")
     random.setstate((state["python"][0], tuple(state["python"][1]), state["python"][2]))
     torch.set_rng_state(state["torch"])
     legacy = state["numpy"]
@@ -48,7 +64,7 @@ def set_rng_states(state: dict, **generators: np.random.Generator) -> None:
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
     for name, g in generators.items():
-        g.bit_generator.state = state["generators"][name]
+        _set_state(g, state["generators"][name])
 
 
 def save(state: dict, path) -> None:
