@@ -248,3 +248,14 @@ def test_a_refused_priority_stops_the_run_in_one_line_with_a_checkpoint_and_the_
     saved = torch.load(tmp_path / "runs" / "d" / f"{script[:-3]}.pt", weights_only=True)
     assert saved["global_step"] == 299  # the last finished step; the networks as they were at the error
     assert len(scalars(tmp_path / "runs" / "d")["losses/qf_loss"]) == 2  # the burst at 250 (two windows of 10)
+
+
+def test_random_states_of_numpy_and_torch_generators_round_trip_and_a_missing_one_is_named():
+    numpy_gen, torch_gen = np.random.default_rng(1), torch.Generator().manual_seed(2)
+    saved = common.checkpoint.rng_states(buffer=numpy_gen, buffer_indices=torch_gen)
+    expected = numpy_gen.random(3), torch.randint(100, (3,), generator=torch_gen)
+    common.checkpoint.set_rng_states(saved, buffer=numpy_gen, buffer_indices=torch_gen)
+    np.testing.assert_array_equal(numpy_gen.random(3), expected[0])
+    assert torch.equal(torch.randint(100, (3,), generator=torch_gen), expected[1])
+    with pytest.raises(common.checkpoint.CheckpointError, match="no random state for model_pool_indices"):
+        common.checkpoint.set_rng_states(saved, buffer=numpy_gen, model_pool_indices=torch_gen)

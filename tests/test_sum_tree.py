@@ -26,15 +26,17 @@ def test_capacity_is_rounded_up_to_a_power_of_two():
     assert SumTree(5).capacity == 8 and SumTree(8).capacity == 8 and SumTree(1).capacity == 1
 
 
-def test_find_returns_the_leaf_whose_prefix_interval_holds_the_query():
-    tree = SumTree(5)
+@pytest.mark.parametrize("dense_levels", [1, 10])
+def test_find_returns_the_leaf_whose_prefix_interval_holds_the_query(dense_levels):
+    tree = SumTree(5, dense_levels)
     tree.update(np.arange(5), np.array([1.0, 0.0, 2.0, 3.0, 4.0]))  # prefix sums 0, 1, 1, 3, 6, 10
     queries = np.array([0.0, 0.999, 1.0, 2.999, 3.0, 5.999, 6.0, 9.999])
     np.testing.assert_array_equal(tree.find(queries), [0, 0, 2, 2, 3, 3, 4, 4])  # leaf 1 (p = 0) never
 
 
-def test_find_never_lands_on_an_empty_leaf_at_the_top_end():
-    tree = SumTree(6)  # leaves 3..7 stay empty
+@pytest.mark.parametrize("dense_levels", [1, 10])  # descending node by node, or entering by a prefix sum
+def test_find_never_lands_on_an_empty_leaf_at_the_top_end(dense_levels):
+    tree = SumTree(6, dense_levels)  # leaves 3..7 stay empty
     tree.update(np.arange(3), np.array([0.1, 0.2, 0.3]))
     assert tree.find(np.array([tree.total, np.nextafter(tree.total, 0)])).tolist() == [2, 2]
 
@@ -188,3 +190,82 @@ def test_priorities_of_unfilled_buffer_slots_are_refused():
     with pytest.raises(IndexError, match=r"\[0, 3\)"):  # slot 3 is empty: it must never become sampleable
         rb.update_priorities(np.array([3]), np.array([1.0]))
     assert rb.tree[np.arange(3)].tolist() == [1.0, 1.0, 1.0] and rb.tree.total == 3.0
+
+
+def reference_find(leaves: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The leaf i with sum(p[:i]) <= u < sum(p[:i+1]), by a plain prefix sum over the leaves."""
+    return np.searchsorted(np.cumsum(leaves), u, side="right")
+
+
+@pytest.mark.parametrize("size", [3, 1000, 5000])
+def test_dense_top_levels_and_the_single_path_give_the_node_by_node_tree_bit_for_bit(size):
+    """SumTree(dense_levels=1) repairs every level node by node; larger values rebuild the top levels
+    whole and enter find() through a prefix sum; single indices take the leaf-to-root path. All must
+    leave the same float64 nodes and answer the same queries."""
+    rng = np.random.default_rng(size)
+    trees = [SumTree(size, dense_levels=levels) for levels in (1, 3, 10, 40)]
+    for _ in range(40):
+        n = int(rng.choice([1, 2, 7, 256]))
+        indices = rng.integers(0, size, n)  # duplicates included: the last one wins
+        priorities = rng.random(n) * (rng.random(n) > 0.2)  # some zeros: empty leaves, never the minimum
+        for tree in trees:
+            tree.update(indices, priorities)
+        for tree in trees[1:]:
+            np.testing.assert_array_equal(tree.sums, trees[0].sums)
+            np.testing.assert_array_equal(tree.mins, trees[0].mins)
+        assert_consistent(trees[-1])
+        leaves = trees[0][np.arange(size)]
+        if leaves.sum() == 0:
+            continue
+        u = np.sort(rng.random(300)) * trees[0].total
+        expected = reference_find(leaves, u)
+        for tree in trees:
+            found = tree.find(u)
+            assert np.all(leaves[found] > 0)
+            # away from interval ends (rounding may differ there) the leaf is the reference's
+            away = np.abs(np.cumsum(leaves)[np.minimum(expected, size - 1)] - u) > 1e-9
+            np.testing.assert_array_equal(found[away], expected[away])
+
+
+def test_find_on_an_empty_tree_is_refused():
+    with pytest.raises(ValueError, match="no mass"):
+        SumTree(4).find(np.array([0.0]))
+
+
+def test_uniform_indices_come_from_the_buffers_own_seeded_generator():
+    def draws(seed):
+        rb = ReplayBuffer(10, (3,), (2,), torch.device("cpu"), prioritized=False, seed=seed)
+        rb.add(np.ones((6, 3)), np.ones((6, 3)), np.ones((6, 2)), np.arange(6), np.zeros(6))
+        torch.manual_seed(123)  # the global torch stream plays no part
+        return rb.sample(64).indices
+    assert isinstance(draws(0), torch.Tensor) and torch.equal(draws(0), draws(0))
+    assert not torch.equal(draws(0), draws(1))
+
+
+def test_a_transition_is_one_row_and_a_batch_reads_each_field_back():
+    rb = ReplayBuffer(4, (2, 3), (2,), torch.device("cpu"), prioritized=True)
+    obs = np.arange(24, dtype=np.float64).reshape(4, 2, 3)
+    rb.add(obs, obs + 100, np.array([[1, 2], [3, 4], [5, 6], [7, 8]]), np.array([0.5, 1.5, 2.5, 3.5]),
+           np.array([False, True, False, True]))
+    assert rb.storage.shape == (4, 2 * 6 + 2 + 2)
+    np.testing.assert_array_equal(rb.storage[1].numpy(), [*range(6, 12), 3, 4, 1.5, *range(106, 112), 1.0])
+    batch = rb.sample(8)
+    i = torch.as_tensor(batch.indices)
+    assert batch.obs.shape == (8, 2, 3) and batch.next_obs.shape == (8, 2, 3)
+    np.testing.assert_array_equal(batch.obs.numpy(), obs[batch.indices])
+    np.testing.assert_array_equal(batch.next_obs.numpy(), obs[batch.indices] + 100)
+    np.testing.assert_array_equal(batch.rewards.numpy(), (i.numpy() + 0.5))
+    np.testing.assert_array_equal(batch.terminations.numpy(), i.numpy() % 2)
+    np.testing.assert_array_equal(batch.actions.numpy(), np.stack([2 * i.numpy() + 1, 2 * i.numpy() + 2], 1))
+    # tensors (model rollouts on the device) go through torch; a wrapping add through an index
+    rb.add(torch.zeros(3, 2, 3), torch.ones(3, 2, 3), torch.zeros(3, 2), torch.full((3,), 9.0), torch.zeros(3))
+    assert rb.rewards.tolist() == [9.0, 9.0, 9.0, 3.5] and rb.pos == 3
+    rb.add(np.zeros((2, 2, 3)), np.ones((2, 2, 3)), np.zeros((2, 2)), np.array([8.0, 7.0]), np.ones(2))
+    assert rb.rewards.tolist() == [7.0, 9.0, 9.0, 8.0] and rb.terminations.tolist() == [1, 0, 0, 1] and rb.pos == 1
+    rb.add(torch.zeros(4, 2, 3), torch.ones(4, 2, 3), torch.zeros(4, 2), torch.arange(4.0), torch.zeros(4))
+    assert rb.rewards.tolist() == [3.0, 0.0, 1.0, 2.0] and rb.pos == 1
+    with pytest.raises(ValueError, match="does not fit"):
+        rb.add(np.zeros((1, 5)), np.zeros((1, 5)), np.zeros((1, 2)), np.zeros(1), np.zeros(1))
+    state = rb.state_dict()  # copies of the filled rows, not views of the whole storage
+    assert all(state[name].is_contiguous() and state[name].untyped_storage().nbytes() == state[name].nbytes
+               for name in rb.STORES)
