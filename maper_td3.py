@@ -17,6 +17,7 @@ import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+import common.envs  # registers SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
 from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint
 
 
@@ -55,7 +56,11 @@ class Args:
 
     # Algorithm: TD3 (Fujimoto et al. 2018) with the paper's Table B.1 settings
     env_id: str = "HumanoidBulletEnv-v0"
-    """a continuous-control gymnasium id: PyBullet *BulletEnv-v0, MuJoCo (Hopper-v5, ...), Pendulum-v1"""
+    """a continuous-control gymnasium id: PyBullet *BulletEnv-v0, MuJoCo (Hopper-v5, ...), Pendulum-v1,
+    BipedalWalkerHardcore-v3, or the paper's sparse variants SparsePendulum-v1, SparseHumanoidBulletEnv-v0"""
+    env_noise_std: float = 0.0
+    """std of Gaussian noise added to every observation and reward of the training envs (Fig. C.5(c); its
+    N(0, 0.01) is a variance: 0.1 here). Evaluation runs on the noise-free env"""
     total_timesteps: int = 1_000_000
     """total environment steps (over all vector envs)"""
     num_envs: int = 1
@@ -135,6 +140,8 @@ def check_args(args: Args):
         fail(f"no gradient step would run: the first burst comes at the first multiple of --train-frequency "
              f"{args.train_frequency} after --learning-starts {args.learning_starts}, beyond --total-timesteps "
              f"{args.total_timesteps}")
+    if not args.env_noise_std >= 0:
+        fail(f"--env-noise-std must be >= 0, got {args.env_noise_std}")
     if not (0 <= args.gamma <= 1 and 0 < args.tau <= 1 and args.learning_rate > 0):
         fail("need 0 <= --gamma <= 1, 0 < --tau <= 1 and --learning-rate > 0")
     if not args.hidden_sizes or min(args.hidden_sizes) < 1:
@@ -179,18 +186,19 @@ def check_env(env_id: str):
              "Use maper_rainbow.py for Atari images")
 
 
-def make_env(env_id: str, render_mode: Optional[str] = None):
+def make_env(env_id: str, render_mode: Optional[str] = None, noise_std: float = 0.0):
     def thunk():
-        return gym.make(env_id, render_mode=render_mode)
+        env = gym.make(env_id, render_mode=render_mode)
+        return common.envs.NoisyTransitions(env, noise_std) if noise_std > 0 else env
 
     return thunk
 
 
-def make_envs(env_id: str, num_envs: int) -> gym.vector.VectorEnv:
+def make_envs(env_id: str, num_envs: int, noise_std: float = 0.0) -> gym.vector.VectorEnv:
     """The training envs. SAME_STEP autoreset: the step that ends an episode already returns the reset
     observation and puts the true last one in infos["final_obs"] (gymnasium 1.x's default, NEXT_STEP,
     would instead hand over a step from the last observation of one episode to the first of the next)."""
-    envs = gym.vector.SyncVectorEnv([make_env(env_id) for _ in range(num_envs)],
+    envs = gym.vector.SyncVectorEnv([make_env(env_id, noise_std=noise_std) for _ in range(num_envs)],
                                     autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
@@ -346,7 +354,7 @@ if __name__ == "__main__":
     checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
     checkpointing = args.save_model or args.checkpoint_frequency > 0
 
-    envs = make_envs(args.env_id, args.num_envs)
+    envs = make_envs(args.env_id, args.num_envs, args.env_noise_std)
     envs.action_space.seed(args.seed)
     eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
     if args.capture_video:  # the first episode of every evaluation

@@ -1,0 +1,80 @@
+"""The paper's env variants, as gymnasium ids any continuous-control script accepts (importing `common`
+registers them), and the noisy-env wrapper behind `--env-noise-std`.
+
+- `SparsePendulum-v1` (Appendix A.3): Pendulum-v1 whose reward is +1 on every step once the rod has
+  been upright for more than 100 consecutive steps, else 0. "Upright" is our definition (the paper
+  gives none): |theta| < 0.2 rad (about 11 degrees), theta the rod's angle from the top in [-pi, pi),
+  taken after the step. A rod balanced by a trained Pendulum policy stays well inside it; one that
+  swings through the top leaves it within a few steps. 200-step episodes, as Pendulum-v1's.
+- `SparseHumanoidBulletEnv-v0` (Appendix A.3): HumanoidBulletEnv-v0 whose reward is +1 at every 200th
+  step of an episode while the robot has not fallen (that step does not end the episode by a fall),
+  else 0; everything else, the 1000-step limit included, is HumanoidBulletEnv-v0's.
+"""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
+
+
+class SparsePendulum(PendulumEnv):
+    UPRIGHT = 0.2  # rad from the top
+    HOLD = 100  # consecutive upright steps before rewards start
+
+    def reset(self, *, seed=None, options=None):
+        self.upright_steps = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = super().step(action)
+        upright = abs(angle_normalize(self.state[0])) < self.UPRIGHT
+        self.upright_steps = self.upright_steps + 1 if upright else 0
+        return obs, float(self.upright_steps > self.HOLD), terminated, truncated, info
+
+
+class SparseHumanoid(gym.Wrapper):
+    EVERY = 200  # steps between rewards
+
+    def reset(self, **kwargs):
+        self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        return obs, float(self.steps % self.EVERY == 0 and not terminated), terminated, truncated, info
+
+
+def make_sparse_humanoid(**kwargs) -> gym.Env:
+    import pybullet_envs_gymnasium  # noqa: F401  (registers HumanoidBulletEnv-v0)
+
+    return SparseHumanoid(gym.make("HumanoidBulletEnv-v0", **kwargs))
+
+
+class NoisyTransitions(gym.Wrapper):
+    """Adds independent N(0, std^2) noise to every observation and reward the agent receives (the paper's
+    Fig. C.5(c): "Gaussian noise N(0, 0.01) to rewards and next states"; see the README for why
+    --env-noise-std 0.1 is that setting). The noise is drawn from the env's own generator, which
+    reset(seed) seeds and checkpoints save, so a seeded run is reproducible and resumes exactly."""
+
+    def __init__(self, env: gym.Env, std: float):
+        super().__init__(env)
+        if not std >= 0:
+            raise ValueError(f"the noise's standard deviation must be >= 0, got {std}")
+        self.std = std
+
+    def _noisy(self, obs):
+        return (obs + self.np_random.normal(0.0, self.std, np.shape(obs))).astype(np.asarray(obs).dtype)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return self._noisy(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._noisy(obs), float(reward + self.np_random.normal(0.0, self.std)), terminated, truncated, info
+
+
+for _id, _entry, _steps in (("SparsePendulum-v1", "common.envs:SparsePendulum", 200),
+                            ("SparseHumanoidBulletEnv-v0", "common.envs:make_sparse_humanoid", None)):
+    if _id not in gym.registry:
+        gym.register(_id, entry_point=_entry, max_episode_steps=_steps)
