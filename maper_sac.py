@@ -18,7 +18,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import common.envs  # registers SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
-from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint
+from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint, lfiw
 
 
 @dataclass
@@ -89,8 +89,9 @@ class Args:
     """initial (with --autotune) or fixed entropy temperature"""
 
     # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
-    replay: Literal["uniform", "per", "maper"] = "maper"
-    """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10))"""
+    replay: Literal["uniform", "per", "maper", "lfiw"] = "maper"
+    """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10)), lfiw (uniform, the
+    critic's errors weighted by likelihood-free importance weights, Sinha et al. 2020; common/lfiw.py)"""
     model_heads: Literal["both", "reward", "transition", "none"] = "both"
     """MaCN's model heads; `none` is SAC's original critic"""
     loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
@@ -105,6 +106,12 @@ class Args:
     """added to every raw priority: p = (sigma + eps)^alpha"""
     is_weight_norm: Literal["buffer", "batch"] = "buffer"
     """importance weights, Eq. (9), divided by the whole buffer's largest (Schaul et al.) or the batch's"""
+    lfiw_temperature: float = 5.0
+    """LfIW: temperature T of the weights w^(1/T) / mean(w^(1/T)) (Table B.1)"""
+    lfiw_fast_size: int = 10_000
+    """LfIW: capacity of the fast buffer, the most recent transitions (Table B.1)"""
+    lfiw_hidden_sizes: tuple[int, ...] = (256, 256)
+    """LfIW: hidden layers of the density-ratio network on (s, a) (Table B.1)"""
     dwa_temperature: float = 50.0
     """temperature T of the dynamic weight averaging"""
     loss_window: int = 64
@@ -148,6 +155,9 @@ def check_args(args: Args):
         fail(f"--per-beta must lie in [0, 1], got {args.per_beta}")
     if args.per_eps <= 0 or args.dwa_temperature <= 0:
         fail("--per-eps and --dwa-temperature must be positive")
+    if args.replay == "lfiw" and not (args.lfiw_temperature > 0 and 1 <= args.lfiw_fast_size):
+        fail(f"--lfiw-temperature must be > 0 and --lfiw-fast-size >= 1, got {args.lfiw_temperature}, "
+             f"{args.lfiw_fast_size}")
     if args.replay == "maper" and args.model_heads == "none":
         fail("--replay maper needs at least one model head: use --model-heads both|reward|transition, "
              "or --replay uniform|per for SAC's original critic")
@@ -400,22 +410,31 @@ if __name__ == "__main__":
     alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True)
 
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
-                      prioritized=args.replay != "uniform", alpha=args.per_alpha, eps=args.per_eps, seed=args.seed,
+                      prioritized=args.replay in ("per", "maper"), alpha=args.per_alpha, eps=args.per_eps, seed=args.seed,
                       is_weight_norm=args.is_weight_norm)
+    if args.replay == "lfiw":  # the fast buffer and the density-ratio estimator (common/lfiw.py)
+        fast_rb = ReplayBuffer(min(args.lfiw_fast_size, args.buffer_size), envs.single_observation_space.shape,
+                               envs.single_action_space.shape, device, seed=args.seed + 1)
+        ratio_net = lfiw.DensityRatio(obs_dim, action_dim, args.lfiw_hidden_sizes).to(device)
+        ratio_optimizer = torch.optim.Adam(ratio_net.parameters(), lr=args.learning_rate, fused=True)
     components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
     stats_names = ["losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "charts/q_estimate"]
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
+    stats_names += ["charts/is_weight_mean"] * (args.replay in ("per", "maper"))  # mean importance weight of the batches
+    stats_names += ["losses/lfiw_loss", "charts/lfiw_weight_max"] * (args.replay == "lfiw")
     window_stats = torch.zeros(len(stats_names), device=device)
     modules = dict(actor=actor, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target, q_optimizer=q_optimizer,
                    actor_optimizer=actor_optimizer, alpha_optimizer=alpha_optimizer)
+    if args.replay == "lfiw":
+        modules.update(ratio_net=ratio_net, ratio_optimizer=ratio_optimizer)
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
         return dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
-                    **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)})
+                    **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)},
+                    **({"fast_buffer_indices": fast_rb.index_rng} if args.replay == "lfiw" else {}))
 
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
     train_every = args.train_frequency // args.num_envs
@@ -428,6 +447,8 @@ if __name__ == "__main__":
             loss_weights.load_state_dict(resumed["loss_weights"], device)
             if resumed["buffer"] is not None:
                 checkpoint.load_into(rb, resumed["buffer"], "replay buffer")
+                if args.replay == "lfiw":
+                    checkpoint.load_into(fast_rb, resumed["fast_buffer"], "LfIW's fast buffer")
         except checkpoint.CheckpointError as e:
             fail(f"--resume {args.resume}: {e}")
         with torch.no_grad():
@@ -448,7 +469,8 @@ if __name__ == "__main__":
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
                              log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
-                             rng=checkpoint.rng_states(**generators()), buffer=rb.state_dict() if args.save_buffer else None),
+                             rng=checkpoint.rng_states(**generators()), buffer=rb.state_dict() if args.save_buffer else None,
+                             fast_buffer=fast_rb.state_dict() if args.save_buffer and args.replay == "lfiw" else None),
                         checkpoint_path)
 
     if args.track:
@@ -486,6 +508,8 @@ if __name__ == "__main__":
                 # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
                 # step bootstraps, a terminal one does not, and no stored transition spans two episodes
                 rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+                if args.replay == "lfiw":  # and into the fast buffer of the newest transitions
+                    fast_rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
                 obs = next_obs
 
                 if global_step > learning_starts and iteration % train_every == 0:
@@ -495,7 +519,14 @@ if __name__ == "__main__":
                     beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
                     for _ in range(args.gradient_steps):
                         batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                        w = batch.weights
+                        w = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
+                        if args.replay == "lfiw":  # the critic's errors get LfIW's weights, taken before its step
+                            w = lfiw.weights(ratio_net(batch.obs, batch.actions), args.lfiw_temperature)
+                            fast = fast_rb.sample(args.batch_size)
+                            lfiw_loss = lfiw.classifier_loss(ratio_net, batch.obs, batch.actions, fast.obs, fast.actions)
+                            ratio_optimizer.zero_grad()
+                            lfiw_loss.backward()
+                            ratio_optimizer.step()
                         delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
                                                                    args.gamma, args.td_reward)
                         component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
@@ -505,20 +536,21 @@ if __name__ == "__main__":
                         q_optimizer.step()
                         critic_updates += 1
 
-                        # actor and temperature, importance-weighted too (Algorithm 1, line 8)
+                        # actor and temperature, importance-weighted too (Algorithm 1, line 8); LfIW weights only
+                        # the critic (Sinha et al.; batch.weights are all 1 there)
                         qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
                         qf2.requires_grad_(False)
                         pi, log_pi = actor.get_action(batch.obs)
                         q1_pi, _, _ = qf1(batch.obs, pi)
                         q2_pi, _, _ = qf2(batch.obs, pi)
-                        actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
+                        actor_loss = (batch.weights * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
                         actor_optimizer.zero_grad()
                         actor_loss.backward()
                         actor_optimizer.step()
                         qf1.requires_grad_(True)
                         qf2.requires_grad_(True)
                         if args.autotune:
-                            alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
+                            alpha_loss = (batch.weights * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
                             alpha_optimizer.zero_grad()
                             alpha_loss.backward()
                             alpha_optimizer.step()
@@ -529,12 +561,13 @@ if __name__ == "__main__":
                         with torch.no_grad():
                             soft_update(target_params, online_params, args.tau)
                             # Algorithm 1, line 9: new priorities of the sampled transitions
-                            if args.replay != "uniform":
+                            if rb.prioritized:
                                 rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay))
                             loss_weights.add(component_losses)
                             window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
                                 torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
-                                squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+                                squared.mean((1, 2))] + [w.mean()[None]] * rb.prioritized  # as in stats_names
+                                + ([torch.stack([lfiw_loss.detach(), w.max()])] if args.replay == "lfiw" else []))
 
                         if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                             xi_values = loss_weights.end_window()

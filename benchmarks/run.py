@@ -60,6 +60,8 @@ MODES = {
     "maper-reward": "--replay maper --model-heads reward",
     "maper-transition": "--replay maper --model-heads transition",
     "maper-fixed": "--replay maper --loss-weighting fixed",
+    "lfiw": "--replay lfiw --model-heads none",  # LfIW (Sinha et al. 2020), SAC and TD3 only
+    "macn-lfiw": "--replay lfiw --model-heads both",  # "MaCN with LfIW", Fig. 4(a)
 }
 
 

@@ -76,17 +76,19 @@ def assert_same_state(a: dict, b: dict, skip=()):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_a_resumed_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypatch, script):
+@pytest.mark.parametrize("replay", ["maper", "lfiw"])  # lfiw: its ratio network and fast buffer resume too
+def test_a_resumed_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypatch, script, replay):
     # the whole run, keeping its checkpoint at step 400 (an episode boundary: 200-step episodes)
+    flags = [*FLAGS, "--replay", replay, "--lfiw-fast-size", "300"]
     (tmp_path / "a").mkdir()
     keep_checkpoints(monkeypatch, tmp_path)
-    run_in_process(script, tmp_path / "a", *FLAGS, "--checkpoint-frequency", "400")
+    run_in_process(script, tmp_path / "a", *flags, "--checkpoint-frequency", "400")
     monkeypatch.undo()
     # the same run resumed from step 400, elsewhere
     (tmp_path / "b").mkdir()
-    run_in_process(script, tmp_path / "b", *FLAGS, "--checkpoint-frequency", "400", "--resume", str(tmp_path / "at400.pt"))
+    run_in_process(script, tmp_path / "b", *flags, "--checkpoint-frequency", "400", "--resume", str(tmp_path / "at400.pt"))
     whole, resumed = scalars(tmp_path / "a" / "runs" / "r"), scalars(tmp_path / "b" / "runs" / "r")
-    for key in COMPARED:
+    for key in COMPARED + ("losses/lfiw_loss",) * (replay == "lfiw"):
         after = whole[key][-len(resumed[key]):]  # what the whole run logged after step 400
         assert len(resumed[key]) > 0 and resumed[key] == after, key
     assert len(resumed["losses/qf_loss"]) == 5  # 100 gradient steps after step 400: windows 27..31 end there

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import common
-from helpers import SMOKE, run_in_process, scalars
+from helpers import SMOKE, SMOKE_GRADIENT_STEPS, SMOKE_WINDOWS, run_in_process, scalars
 from test_mbpo import SMOKE as MBPO_SMOKE
 
 TOLERANCE = dict(rtol=1e-6, atol=1e-7)
@@ -42,10 +42,20 @@ class Recorder:
 
     def on_sample(self, rb, batch):
         ns = sys.modules["__main__"].__dict__  # the script's globals, as the loop left them
+        if rb is not ns["rb"]:  # LfIW's fast buffer
+            return
         rng = torch.get_rng_state()
         delta_q, squared = errors_now(self.script, ns, batch)
         torch.set_rng_state(rng)  # the script's own critic_errors draws the same noise next
-        step = dict(batch=batch, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
+        weights = batch.weights
+        if ns["args"].replay == "lfiw":  # LfIW's weights from the ratio network as it is before its step
+            with torch.no_grad():
+                weights = common.lfiw.weights(ns["ratio_net"](batch.obs, batch.actions), ns["args"].lfiw_temperature)
+            ratio_params = [p.detach().clone() for p in ns["ratio_net"].parameters()]
+            if self.steps:  # trained once per critic update
+                assert not all(torch.equal(a, b) for a, b in zip(self.steps[-1]["ratio"], ratio_params))
+        step = dict(batch=batch, weights=weights, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
+                    ratio=ratio_params if ns["args"].replay == "lfiw" else None,
                     online=[p.detach().clone() for p in ns["online_params"]],
                     target=[p.detach().clone() for p in ns["target_params"]],
                     actor=[p.detach().clone() for p in ns["actor"].parameters()], critic_updates=ns["critic_updates"])
@@ -80,7 +90,7 @@ class Recorder:
     def on_losses(self, losses):
         step = self.steps[-1]
         # L_k = sum over the twins of E_batch[w * err_k^2]: weighted by w, not by xi
-        expected = (step["batch"].weights * step["squared"]).mean(2).sum(1)
+        expected = (step["weights"] * step["squared"]).mean(2).sum(1)
         torch.testing.assert_close(losses, expected, **TOLERANCE)
         self.loss_additions += 1
 
@@ -121,6 +131,21 @@ def install(monkeypatch, recorder: Recorder, record_gradients=False):
 
 
 SCRIPTS = ["maper_sac.py", "maper_td3.py"]
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("heads", ["none", "both"])
+def test_lfiw_weights_the_critic_by_the_ratio_network_before_its_step(tmp_path, monkeypatch, script, heads):
+    """--replay lfiw: uniform batches, the critic's squared errors weighted by LfIW's weights taken before
+    the estimator's step, the estimator trained at every critic update, and no priorities."""
+    recorder = Recorder(script)
+    install(monkeypatch, recorder)
+    run_in_process(script, tmp_path, *SMOKE, "--replay", "lfiw", "--model-heads", heads, "--lfiw-fast-size", "100",
+                   "--run-name", "lfiw")
+    assert recorder.loss_additions == len(recorder.steps) == SMOKE_GRADIENT_STEPS and recorder.priority_updates == 0
+    assert all(not torch.equal(step["weights"], step["batch"].weights) for step in recorder.steps)
+    logged = scalars(tmp_path / "runs" / "lfiw")
+    assert len(logged["losses/lfiw_loss"]) == SMOKE_WINDOWS and "charts/is_weight_mean" not in logged
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

@@ -1,0 +1,47 @@
+"""Likelihood-free importance weights (LfIW; Sinha et al. 2020, "Experience Replay with Likelihood-free
+Importance Weights"), the paper's third sampler (Fig. 2, Fig. 4(a), Table C.3).
+
+Every transition goes into the main ("slow") buffer and into a small "fast" buffer of the most recent
+ones; both are sampled uniformly. A network on (s, a) learns to tell fast samples from slow ones, and
+its density ratio w(s, a) ~ d_fast / d_slow weights the critic's squared TD errors on the slow batch:
+w~ = w^(1/T) / mean_batch(w^(1/T)), detached, with temperature T (Table B.1: 5).
+
+The estimator is trained as a binary classifier (slow = 0, fast = 1, equal batch sizes) with the
+logistic loss, the objective of the code attributed to the LfIW paper's first author, rather than the
+paper's f-divergence bound. Both are minimised by the true ratio; the classifier's logit is log w
+itself (at the optimum, D = d_fast / (d_fast + d_slow), so logit D = log(d_fast / d_slow)), which
+makes w^(1/T) / mean(w^(1/T)) = B * softmax(logit / T): no exponential of a raw network output, no
+overflow, and the logistic loss's gradients stay bounded where the ratio is extreme. README:
+Decisions.
+"""
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+class DensityRatio(nn.Module):
+    """log w(s, a): an MLP on the concatenated state and action (Table B.1: hidden 256, 256)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes=(256, 256)):
+        super().__init__()
+        layers, width = [], obs_dim + action_dim
+        for size in hidden_sizes:
+            layers += [nn.Linear(width, size), nn.ReLU()]
+            width = size
+        self.net = nn.Sequential(*layers, nn.Linear(width, 1))
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, actions], 1)).squeeze(1)
+
+
+def weights(log_ratio: torch.Tensor, temperature: float) -> torch.Tensor:
+    """w~_i = w_i^(1/T) / mean_j w_j^(1/T) over the batch, from log w; detached, batch mean 1."""
+    return torch.softmax(log_ratio.detach() / temperature, 0) * len(log_ratio)
+
+
+def classifier_loss(ratio: DensityRatio, slow_obs, slow_actions, fast_obs, fast_actions) -> torch.Tensor:
+    """Logistic loss of telling a fast batch (label 1) from a slow batch (label 0) of the same size."""
+    slow, fast = ratio(slow_obs, slow_actions), ratio(fast_obs, fast_actions)
+    return F.binary_cross_entropy_with_logits(slow, torch.zeros_like(slow)) + \
+        F.binary_cross_entropy_with_logits(fast, torch.ones_like(fast))
