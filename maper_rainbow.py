@@ -285,10 +285,11 @@ class FrameReplay:
     ARRAYS = ("actions", "rewards", "terminals", "ends", "step_in_episode")
 
     def state_dict(self) -> dict:
-        """The written slots, their priorities and the positions, as CPU tensors (for a checkpoint)."""
+        """The written slots, their priorities and the positions, as CPU tensors (for a checkpoint). The frames
+        are copied: a view would make torch.save write the whole storage (7 GB for 1e6 slots)."""
         n = self.size
         return dict(capacity=self.capacity, pos=self.pos, size=n, episode_step=self.episode_step, max_sigma=self.max_sigma,
-                    frames=self.frames[:n].cpu(), sums=torch.from_numpy(self.tree.sums.copy()),
+                    frames=self.frames[:n].cpu().clone(), sums=torch.from_numpy(self.tree.sums.copy()),
                     mins=torch.from_numpy(self.tree.mins.copy()),
                     **{name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS})
 

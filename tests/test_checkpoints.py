@@ -207,6 +207,11 @@ def test_a_resumed_rainbow_run_logs_what_the_uninterrupted_run_logged(tmp_path, 
     final_whole = torch.load(tmp_path / "a" / "runs" / "r" / "maper_rainbow.pt", weights_only=True)
     final_resumed = torch.load(tmp_path / "b" / "runs" / "r" / "maper_rainbow.pt", weights_only=True)
     assert_same_state(final_whole, final_resumed, skip=("train_seconds", "/args/"))
+    # the saved replay holds its written frames only, not the whole (buffer-size) storage behind them
+    early = torch.load(tmp_path / f"at{boundaries[0]}.pt", weights_only=True)["replay"]
+    frames = early["frames"]
+    assert frames.shape[0] == early["size"] < early["capacity"]
+    assert frames.untyped_storage().nbytes() == frames.nbytes
 
 
 def test_a_resumed_mbpo_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypatch):
