@@ -96,6 +96,9 @@ class Args:
     """MaCN's model heads; `none` is SAC's original critic"""
     loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
     """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
+    model_sharing: Literal["shared", "separate"] = "shared"
+    """shared: MaCN, the model heads on the critic's trunk; separate: the original critic, and R and T
+    from a network of their own with the critic's architecture (Fig. 4(c))"""
     td_reward: Literal["model", "real"] = "model"
     """reward in the TD target, Eq. (4): MaCN's predicted reward (detached) or the real one"""
     per_alpha: float = 0.7
@@ -158,6 +161,9 @@ def check_args(args: Args):
     if args.replay == "lfiw" and not (args.lfiw_temperature > 0 and 1 <= args.lfiw_fast_size):
         fail(f"--lfiw-temperature must be > 0 and --lfiw-fast-size >= 1, got {args.lfiw_temperature}, "
              f"{args.lfiw_fast_size}")
+    if args.model_sharing == "separate" and args.model_heads == "none":
+        fail("--model-sharing separate needs model heads to put in their own network: --model-heads both, "
+             "reward or transition")
     if args.replay == "maper" and args.model_heads == "none":
         fail("--replay maper needs at least one model head: use --model-heads both|reward|transition, "
              "or --replay uniform|per for SAC's original critic")
@@ -230,16 +236,28 @@ def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
 class MaCN(nn.Module):
     """Model-augmented critic C(s, a) = (Q, R, T), Sec. 2.2: one trunk, and the last linear layer
     outputs [Q, R_hat, s'_hat] (only the heads that are on). With both heads the extra weights are
-    exactly N(1 + |S|) for N units in the last hidden layer (plus 1 + |S| biases)."""
+    exactly N(1 + |S|) for N units in the last hidden layer (plus 1 + |S| biases). With `separate`
+    (Fig. 4(c), --model-sharing separate) the critic is the original one and [R_hat, s'_hat] come from
+    a network of their own with the critic's architecture."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes, reward_head: bool, transition_head: bool):
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes, reward_head: bool, transition_head: bool,
+                 separate: bool = False):
         super().__init__()
         self.reward_head, self.transition_head = reward_head, transition_head
-        self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + int(reward_head) + obs_dim * int(transition_head))
+        model_outputs = int(reward_head) + obs_dim * int(transition_head)
+        separate = separate and model_outputs > 0
+        self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + (0 if separate else model_outputs))
+        self.model = mlp(obs_dim + action_dim, hidden_sizes, model_outputs) if separate else None
 
-    def forward(self, obs, actions):
-        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None."""
-        out = self.net(torch.cat([obs, actions], 1))
+    def forward(self, obs, actions, q_only: bool = False):
+        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None. `q_only`: the caller
+        needs Q alone (targets, the actor's loss), so a separate model network is not run."""
+        x = torch.cat([obs, actions], 1)
+        out = self.net(x)
+        if self.model is not None:
+            if q_only:
+                return out[:, 0], None, None
+            out = torch.cat([out, self.model(x)], 1)
         q = out[:, 0]
         r_hat = out[:, 1] if self.reward_head else None
         s_hat = out[:, 1 + int(self.reward_head):] if self.transition_head else None
@@ -294,8 +312,8 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
     q2, r2, s2 = qf2(batch.obs, batch.actions)
     with torch.no_grad():
         next_actions, next_log_pi = actor.get_action(batch.next_obs)
-        q1_next, _, _ = qf1_target(batch.next_obs, next_actions)
-        q2_next, _, _ = qf2_target(batch.next_obs, next_actions)
+        q1_next, _, _ = qf1_target(batch.next_obs, next_actions, q_only=True)
+        q2_next, _, _ = qf2_target(batch.next_obs, next_actions, q_only=True)
         v_next = torch.min(q1_next, q2_next) - alpha * next_log_pi  # soft value of s'
         # Eq. (4): the TD target uses MaCN's predicted reward, averaged over the twins and detached
         # (computed under no_grad), so the Q loss trains no reward head
@@ -340,7 +358,8 @@ def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: floa
                 state = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
                 action = actor.mean_action(state)
                 if not rewards:  # the episode's first state and action
-                    q_estimates.append(torch.min(qf1(state, action)[0], qf2(state, action)[0]).item())
+                    q1, q2 = qf1(state, action, q_only=True)[0], qf2(state, action, q_only=True)[0]
+                    q_estimates.append(torch.min(q1, q2).item())
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
             rewards.append(float(reward))
             done = terminated or truncated
@@ -391,7 +410,8 @@ if __name__ == "__main__":
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))
 
-    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
+    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"),
+                 separate=args.model_sharing == "separate")
     actor = Actor(obs_dim, envs.single_action_space, args.hidden_sizes).to(device)
     qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
     qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
@@ -541,8 +561,8 @@ if __name__ == "__main__":
                         qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
                         qf2.requires_grad_(False)
                         pi, log_pi = actor.get_action(batch.obs)
-                        q1_pi, _, _ = qf1(batch.obs, pi)
-                        q2_pi, _, _ = qf2(batch.obs, pi)
+                        q1_pi, _, _ = qf1(batch.obs, pi, q_only=True)
+                        q2_pi, _, _ = qf2(batch.obs, pi, q_only=True)
                         actor_loss = (batch.weights * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
                         actor_optimizer.zero_grad()
                         actor_loss.backward()

@@ -54,6 +54,7 @@ class Recorder:
             ratio_params = [p.detach().clone() for p in ns["ratio_net"].parameters()]
             if self.steps:  # trained once per critic update
                 assert not all(torch.equal(a, b) for a, b in zip(self.steps[-1]["ratio"], ratio_params))
+        self.separate_model = ns["qf1"].model is not None
         step = dict(batch=batch, weights=weights, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
                     ratio=ratio_params if ns["args"].replay == "lfiw" else None,
                     online=[p.detach().clone() for p in ns["online_params"]],
@@ -149,13 +150,15 @@ def test_lfiw_weights_the_critic_by_the_ratio_network_before_its_step(tmp_path, 
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-@pytest.mark.parametrize("replay,heads", [("per", "none"), ("maper", "both")])
+@pytest.mark.parametrize("replay,heads,sharing", [("per", "none", "shared"), ("maper", "both", "shared"),
+                                                  ("maper", "both", "separate")])  # separate: Fig. 4(c)
 def test_every_gradient_step_stores_the_scripts_priorities_and_feeds_the_loss_weights(tmp_path, monkeypatch, script,
-                                                                                      replay, heads):
+                                                                                      replay, heads, sharing):
     recorder = Recorder(script)
     install(monkeypatch, recorder)
-    run_in_process(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--eval-episodes", "0",
-                   "--run-name", "r")
+    run_in_process(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--model-sharing", sharing,
+                   "--eval-episodes", "0", "--run-name", "r")
+    assert recorder.separate_model == (sharing == "separate")
     steps = 160  # SMOKE: 20 gradient steps at each of 8 bursts
     assert len(recorder.steps) == recorder.priority_updates == recorder.loss_additions == steps
     if heads == "both":  # the scales are on from window 1: a xi-weighted loss would not pass on_losses

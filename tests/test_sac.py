@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import maper_sac
+import maper_td3
 
 
 # ---------------------------------------------------------------- MaCN
@@ -31,13 +32,37 @@ def test_macn_parameter_overhead_is_n_times_one_plus_state_dim():
     assert count(macn) - count(plain) == (n + 1) * (1 + obs_dim)  # and one bias per extra output
 
 
+@pytest.mark.parametrize("script", [maper_sac, maper_td3])
+def test_separate_model_networks_are_the_original_critic_plus_a_model_of_the_same_shape(script):
+    """--model-sharing separate (Fig. 4(c)): Q from the original critic, [R, s'] from a network of the
+    critic's architecture of their own; the model's loss does not touch the critic, and q_only skips it."""
+    obs_dim, action_dim = 5, 2
+    torch.manual_seed(0)
+    separate = script.MaCN(obs_dim, action_dim, (16, 8), True, True, separate=True)
+    plain = script.MaCN(obs_dim, action_dim, (16, 8), False, False)
+    plain.load_state_dict({k: v for k, v in separate.state_dict().items() if k.startswith("net.")})
+    assert [p.shape for p in separate.model.parameters()][-2:] == [(1 + obs_dim, 8), (1 + obs_dim,)]
+    obs, actions = torch.randn(7, obs_dim), torch.randn(7, action_dim)
+    q, r, s = separate(obs, actions)
+    torch.testing.assert_close(q, plain(obs, actions)[0])  # the critic is the original one
+    torch.testing.assert_close(torch.cat([r[:, None], s], 1), separate.model(torch.cat([obs, actions], 1)))
+    ((r ** 2).sum() + (s ** 2).sum()).backward()  # a model loss: no gradient reaches the critic
+    assert all(p.grad is None or not p.grad.any() for p in separate.net.parameters())
+    assert all(p.grad is not None for p in separate.model.parameters())
+    q_only = separate(obs, actions, q_only=True)
+    torch.testing.assert_close(q_only[0], q)
+    assert q_only[1:] == (None, None)
+    with pytest.raises(SystemExit):  # nothing to separate without model heads
+        script.check_args(script.Args(model_sharing="separate", model_heads="none", replay="per"))
+
+
 class Stub:
     """A critic or actor with fixed outputs, so that the target and priorities can be done by hand."""
 
     def __init__(self, *outputs):
         self.outputs = [None if o is None else torch.tensor(o, dtype=torch.float32) for o in outputs]
 
-    def __call__(self, obs, actions):
+    def __call__(self, obs, actions, q_only=False):
         return tuple(self.outputs)
 
     def get_action(self, obs):

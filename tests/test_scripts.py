@@ -150,7 +150,7 @@ class StateCritic(torch.nn.Module):
         super().__init__()
         self.q = q
 
-    def forward(self, obs, actions):
+    def forward(self, obs, actions, q_only=False):
         return self.q + 10 * obs[:, 0], None, None
 
 

@@ -18,7 +18,7 @@ class Critic:
     def __init__(self, q, r=None, s=None):
         self.q, self.r, self.s = q, r, s
 
-    def __call__(self, obs, actions):
+    def __call__(self, obs, actions, q_only=False):
         q = self.q(actions) if callable(self.q) else torch.tensor(self.q)
         r = None if self.r is None else torch.tensor(self.r)
         s = None if self.s is None else torch.tensor(self.s)
