@@ -18,7 +18,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import common.envs  # registers SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
-from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint, lfiw
+from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint, lfiw, shaping
 
 
 @dataclass
@@ -120,6 +120,14 @@ class Args:
     loss_window: int = 64
     """gradient steps per update window of the dynamic loss weights (64 = one burst by default)"""
 
+    # Reward shaping for sparse rewards (Table 2, Table B.3; common/shaping.py)
+    reward_shaping: Literal["none", "ce", "ie"] = "none"
+    """none; ce: curiosity (Pathak et al. 2017); ie: incentivized exploration (Stadie et al. 2015). The bonus
+    joins the TD target's reward; the shaping networks train on the same batches, apart from the agent"""
+    ce_eta: float = 0.01
+    """CE: scale eta of the intrinsic reward eta/2 ||phi_hat(s') - phi(s')||^2 (not in the paper; 0.01 as in
+    Pathak et al.'s code)"""
+
     # Evaluation
     eval_frequency: int = 10_000
     """environment steps between evaluations of the deterministic policy (0: only at the end)"""
@@ -161,6 +169,8 @@ def check_args(args: Args):
     if args.replay == "lfiw" and not (args.lfiw_temperature > 0 and 1 <= args.lfiw_fast_size):
         fail(f"--lfiw-temperature must be > 0 and --lfiw-fast-size >= 1, got {args.lfiw_temperature}, "
              f"{args.lfiw_fast_size}")
+    if not args.ce_eta >= 0:
+        fail(f"--ce-eta must be >= 0, got {args.ce_eta}")
     if args.model_sharing == "separate" and args.model_heads == "none":
         fail("--model-sharing separate needs model heads to put in their own network: --model-heads both, "
              "reward or transition")
@@ -301,8 +311,9 @@ class Actor(nn.Module):
         return torch.tanh(self(obs)[0]) * self.action_scale + self.action_bias
 
 
-def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: float, td_reward: str):
-    """Per-sample errors of both twin critics on a batch.
+def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: float, td_reward: str, bonus=None):
+    """Per-sample errors of both twin critics on a batch (`bonus`: a reward-shaping bonus (B,) added to the
+    target's reward, not to what the reward head learns).
 
     Returns delta_q (2, B), Eq. (4), and the squared errors of the components that are on, stacked
     as (K, 2, B) in the order Q, R, T: delta_q^2, delta_r^2 = (R_hat - r)^2 and
@@ -320,6 +331,8 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
         reward = batch.rewards
         if r1 is not None and td_reward == "model":
             reward = 0.5 * (r1 + r2)
+        if bonus is not None:
+            reward = reward + bonus
         target = reward + gamma * (1.0 - batch.terminations) * v_next
     delta_q = torch.stack([q1, q2]) - target
     squared = [delta_q.square()]
@@ -437,6 +450,10 @@ if __name__ == "__main__":
                                envs.single_action_space.shape, device, seed=args.seed + 1)
         ratio_net = lfiw.DensityRatio(obs_dim, action_dim, args.lfiw_hidden_sizes).to(device)
         ratio_optimizer = torch.optim.Adam(ratio_net.parameters(), lr=args.learning_rate, fused=True)
+    if args.reward_shaping != "none":  # its own networks and optimizer (common/shaping.py)
+        shaper = (shaping.Curiosity(obs_dim, action_dim, eta=args.ce_eta) if args.reward_shaping == "ce"
+                  else shaping.Incentive(obs_dim, action_dim)).to(device)
+        shaper_optimizer = torch.optim.Adam(shaper.parameters(), lr=args.learning_rate, fused=True)
     components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
@@ -445,11 +462,14 @@ if __name__ == "__main__":
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
     stats_names += ["charts/is_weight_mean"] * (args.replay in ("per", "maper"))  # mean importance weight of the batches
     stats_names += ["losses/lfiw_loss", "charts/lfiw_weight_max"] * (args.replay == "lfiw")
+    stats_names += ["losses/shaping_loss", "charts/shaping_bonus"] * (args.reward_shaping != "none")
     window_stats = torch.zeros(len(stats_names), device=device)
     modules = dict(actor=actor, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target, q_optimizer=q_optimizer,
                    actor_optimizer=actor_optimizer, alpha_optimizer=alpha_optimizer)
     if args.replay == "lfiw":
         modules.update(ratio_net=ratio_net, ratio_optimizer=ratio_optimizer)
+    if args.reward_shaping != "none":
+        modules.update(shaper=shaper, shaper_optimizer=shaper_optimizer)
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
         return dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
@@ -547,8 +567,15 @@ if __name__ == "__main__":
                             ratio_optimizer.zero_grad()
                             lfiw_loss.backward()
                             ratio_optimizer.step()
+                        bonus = None
+                        if args.reward_shaping != "none":  # the bonus from the shaping networks before their step
+                            bonus = shaper.bonus(batch.obs, batch.actions, batch.next_obs, global_step)
+                            shaping_loss = shaper.loss(batch.obs, batch.actions, batch.next_obs)
+                            shaper_optimizer.zero_grad()
+                            shaping_loss.backward()
+                            shaper_optimizer.step()
                         delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
-                                                                   args.gamma, args.td_reward)
+                                                                   args.gamma, args.td_reward, bonus)
                         component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
                         qf_loss = (xi * component_losses).sum()  # Eq. (5)
                         q_optimizer.zero_grad()
@@ -587,7 +614,8 @@ if __name__ == "__main__":
                             window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
                                 torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
                                 squared.mean((1, 2))] + [w.mean()[None]] * rb.prioritized  # as in stats_names
-                                + ([torch.stack([lfiw_loss.detach(), w.max()])] if args.replay == "lfiw" else []))
+                                + ([torch.stack([lfiw_loss.detach(), w.max()])] if args.replay == "lfiw" else [])
+                                + ([torch.stack([shaping_loss.detach(), bonus.mean()])] if bonus is not None else []))
 
                         if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                             xi_values = loss_weights.end_window()

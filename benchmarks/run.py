@@ -62,6 +62,11 @@ MODES = {
     "maper-fixed": "--replay maper --loss-weighting fixed",
     "lfiw": "--replay lfiw --model-heads none",  # LfIW (Sinha et al. 2020), SAC and TD3 only
     "macn-lfiw": "--replay lfiw --model-heads both",  # "MaCN with LfIW", Fig. 4(a)
+    # reward shaping for the sparse-reward tasks (Table 2), SAC only
+    "ce": "--replay uniform --model-heads none --reward-shaping ce",
+    "maper-ce": "--replay maper --model-heads both --reward-shaping ce",
+    "ie": "--replay uniform --model-heads none --reward-shaping ie",
+    "maper-ie": "--replay maper --model-heads both --reward-shaping ie",
 }
 
 

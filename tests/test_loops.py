@@ -17,13 +17,14 @@ from test_mbpo import SMOKE as MBPO_SMOKE
 TOLERANCE = dict(rtol=1e-6, atol=1e-7)
 
 
-def errors_now(script: str, ns: dict, batch):
-    """delta_q (2, B) and the squared errors (K, 2, B) the script's critic_errors gives on `batch` now."""
+def errors_now(script: str, ns: dict, batch, bonus=None):
+    """delta_q (2, B) and the squared errors (K, 2, B) the script's critic_errors gives on `batch` now
+    (SAC: with the reward-shaping `bonus` in the target)."""
     args = ns["args"]
     with torch.no_grad():
         if script == "maper_sac.py":
             delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
-                                                      ns["alpha"], batch, args.gamma, args.td_reward)
+                                                      ns["alpha"], batch, args.gamma, args.td_reward, bonus)
         else:
             delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"],
                                                       ns["actor_target"], batch, args.gamma, args.td_reward,
@@ -44,8 +45,14 @@ class Recorder:
         ns = sys.modules["__main__"].__dict__  # the script's globals, as the loop left them
         if rb is not ns["rb"]:  # LfIW's fast buffer
             return
+        bonus, shaper = None, None
+        if getattr(ns["args"], "reward_shaping", "none") != "none":  # the bonus as the shaping networks give it now
+            bonus = ns["shaper"].bonus(batch.obs, batch.actions, batch.next_obs, ns["global_step"])
+            shaper = [p.detach().clone() for p in ns["shaper"].parameters()]
+            if self.steps:  # trained once per critic update
+                assert not all(torch.equal(a, b) for a, b in zip(self.steps[-1]["shaper"], shaper))
         rng = torch.get_rng_state()
-        delta_q, squared = errors_now(self.script, ns, batch)
+        delta_q, squared = errors_now(self.script, ns, batch, bonus)
         torch.set_rng_state(rng)  # the script's own critic_errors draws the same noise next
         weights = batch.weights
         if ns["args"].replay == "lfiw":  # LfIW's weights from the ratio network as it is before its step
@@ -55,7 +62,7 @@ class Recorder:
             if self.steps:  # trained once per critic update
                 assert not all(torch.equal(a, b) for a, b in zip(self.steps[-1]["ratio"], ratio_params))
         self.separate_model = ns["qf1"].model is not None
-        step = dict(batch=batch, weights=weights, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
+        step = dict(batch=batch, weights=weights, bonus=bonus, shaper=shaper, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
                     ratio=ratio_params if ns["args"].replay == "lfiw" else None,
                     online=[p.detach().clone() for p in ns["online_params"]],
                     target=[p.detach().clone() for p in ns["target_params"]],
@@ -163,6 +170,19 @@ def test_every_gradient_step_stores_the_scripts_priorities_and_feeds_the_loss_we
     assert len(recorder.steps) == recorder.priority_updates == recorder.loss_additions == steps
     if heads == "both":  # the scales are on from window 1: a xi-weighted loss would not pass on_losses
         assert not torch.allclose(recorder.steps[-1]["xi"], torch.ones(3))
+
+
+@pytest.mark.parametrize("shaping", ["ce", "ie"])
+def test_reward_shaping_adds_its_bonus_to_the_td_target_and_trains_apart(tmp_path, monkeypatch, shaping):
+    """SAC --reward-shaping: every step's priorities and losses are those of critic_errors with the
+    shaping networks' bonus (taken before their step) in the target, and the networks train every step."""
+    recorder = Recorder("maper_sac.py")
+    install(monkeypatch, recorder)
+    run_in_process("maper_sac.py", tmp_path, *SMOKE, "--env-id", "SparsePendulum-v1", "--reward-shaping", shaping,
+                   "--eval-episodes", "0", "--run-name", "r")
+    assert len(recorder.steps) == recorder.priority_updates == recorder.loss_additions == SMOKE_GRADIENT_STEPS
+    assert all(step["bonus"].abs().sum() > 0 for step in recorder.steps)
+    assert len(scalars(tmp_path / "runs" / "r")["charts/shaping_bonus"]) == SMOKE_WINDOWS
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
