@@ -742,9 +742,9 @@ if __name__ == "__main__":
             for global_step in range(start_step + 1, args.total_timesteps + 1):
                 epoch = (global_step - 1) // args.steps_per_epoch
                 learning = global_step > learning_starts
+                if learning and learning_start_time is None:  # the first learning step (of this process: a resumed run too)
+                    learning_start_time, learning_start_step = time.time(), global_step - 1
                 if learning and (global_step - learning_starts - 1) % args.model_train_frequency == 0:
-                    if learning_start_time is None:
-                        learning_start_time, learning_start_step = time.time(), global_step - 1
                     # retrain the model on all real data, then a batch of branched rollouts from real states
                     t0 = time.time()
                     n = len(rb)

@@ -175,6 +175,28 @@ def test_sigterm_writes_a_checkpoint_that_resumes(tmp_path, script):
     assert resumed["q_optimizer"]["state"][0]["step"] == 20 * ((stopped_at + 100) // 50 - 4)
 
 
+@pytest.mark.parametrize("script", ["maper_rainbow.py", "maper_mbpo.py"])
+def test_sigterm_stops_rainbow_and_mbpo_cleanly_with_a_checkpoint_that_resumes(tmp_path, script):
+    flags, _, _ = SHORT[script]
+    flags = [*flags, "--total-timesteps", "100000", "--run-name", "t", "--checkpoint-frequency", "10", "--save-buffer"]
+    path = tmp_path / "runs" / "t" / f"{script[:-3]}.pt"
+    process = subprocess.Popen([sys.executable, str(ROOT / script), *flags], cwd=tmp_path, stderr=subprocess.PIPE,
+                               text=True, env=dict(os.environ, TQDM_DISABLE="1"))
+    deadline = time.time() + 180  # until a checkpoint after learning started exists
+    while time.time() < deadline and not (path.exists() and torch.load(path, weights_only=True)["global_step"] > 220):
+        time.sleep(0.5)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=180)
+    assert process.returncode == 128 + signal.SIGTERM, stderr[-1500:]
+    lines = [line for line in stderr.splitlines() if script in line]
+    assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and f"--resume runs/t/{script[:-3]}.pt" in lines[0]
+    assert "Traceback" not in stderr
+    stopped_at = torch.load(path, weights_only=True)["global_step"]
+    assert 220 < stopped_at < 100000
+    run_script(script, tmp_path, *flags, "--total-timesteps", str(stopped_at + 20), "--resume", str(path))
+    assert torch.load(path, weights_only=True)["global_step"] == stopped_at + 20
+
+
 # Rainbow: Breakout (a random agent loses its 5 lives in a few hundred steps), checkpoints at every step, of
 # which those on an episode boundary after learning starts are kept; no no-op starts, so that every
 # episode starts from the same frame and a resumed run's fresh episode is the one the whole run played
