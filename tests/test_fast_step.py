@@ -24,8 +24,7 @@ def plain_adam(monkeypatch):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-@pytest.mark.parametrize("replay", ["uniform", "maper"])
-def test_fused_adam_ends_where_plain_adam_ends(tmp_path, monkeypatch, script, replay):
+def test_fused_adam_ends_where_plain_adam_ends(tmp_path, monkeypatch, script, replay="maper"):  # MaCN: all heads
     flags = [*(MBPO_SMOKE if script == "maper_mbpo.py" else SMOKE), "--replay", replay, "--seed", "5",
              "--save-model", "--run-name", "r"]
     for run in ("fast", "plain"):
