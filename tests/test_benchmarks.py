@@ -192,3 +192,14 @@ def test_curve_interval_is_the_mean_over_seeds_with_a_bootstrap_band():
     np.testing.assert_allclose(mean, [1.0, 1.0, 3.0])
     np.testing.assert_allclose(low, [0.0, 1.0, 2.0])  # resampling two seeds: both from one seed at worst
     np.testing.assert_allclose(high, [2.0, 1.0, 4.0])
+
+
+def test_sparse_pendulum_states_counts_upright_runs_within_episodes():
+    import sparse_pendulum_states
+
+    # episode 1: upright for its last 150 steps; episode 2: upright for its first 120 and then 10 more
+    mask = np.r_[np.zeros(50, bool), np.ones(150, bool), np.ones(120, bool), np.zeros(10, bool), np.ones(10, bool),
+                 np.zeros(60, bool)]
+    assert sparse_pendulum_states.longest_run(mask) == 150  # not 270: an episode ends at step 200
+    assert sparse_pendulum_states.longest_run(mask[200:]) == 120
+    assert sparse_pendulum_states.longest_run(np.zeros(400, bool)) == 0
