@@ -547,9 +547,10 @@ if __name__ == "__main__":
                         progress.set_postfix(episodic_return=f"{infos['episode']['r'][i]:.1f}", refresh=False)
                 # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
                 # step bootstraps, a terminal one does not, and no stored transition spans two episodes
-                rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+                transition = (obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+                rb.add(*transition)
                 if args.replay == "lfiw":  # and into the fast buffer of the newest transitions
-                    fast_rb.add(obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+                    fast_rb.add(*transition)
                 obs = next_obs
 
                 if global_step > learning_starts and iteration % train_every == 0:

@@ -19,17 +19,15 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from common.shaping import mlp
+
 
 class DensityRatio(nn.Module):
     """log w(s, a): an MLP on the concatenated state and action (Table B.1: hidden 256, 256)."""
 
     def __init__(self, obs_dim: int, action_dim: int, hidden_sizes=(256, 256)):
         super().__init__()
-        layers, width = [], obs_dim + action_dim
-        for size in hidden_sizes:
-            layers += [nn.Linear(width, size), nn.ReLU()]
-            width = size
-        self.net = nn.Sequential(*layers, nn.Linear(width, 1))
+        self.net = mlp(obs_dim + action_dim, hidden_sizes, 1)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([obs, actions], 1)).squeeze(1)
