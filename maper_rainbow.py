@@ -460,7 +460,9 @@ def losses(q_network, target_network, batch, support, td_reward: str, v_min: flo
     """Per-sample errors on a batch: the components that are on, stacked (K, B) in the order Q, R, T:
     the C51 cross-entropy (Rainbow's TD error, the Q part of Eqs. 5 and 10), delta_R^2 with
     delta_R = R_hat(s, a) - G^(n), and mean_dims((phi_hat - phi(s_{t+n}))^2) against the detached
-    feature of the bootstrap state; and Q(s, a) for logging."""
+    feature of the bootstrap state; and, for logging, the batch's mean Q(s, a) and the spread of the
+    features, the variance over the batch of phi(s_{t+n}) averaged over the 576 dims (what the transition
+    error is small against: a trunk whose features stop varying makes that error small too)."""
     obs, actions, returns, discounts = batch.obs, batch.actions, batch.returns, batch.discounts
     log_probs, phi = q_network(obs)
     rows = torch.arange(len(actions), device=actions.device)
@@ -474,13 +476,13 @@ def losses(q_network, target_network, batch, support, td_reward: str, v_min: flo
         next_probs = target_log_probs[rows, next_actions].exp()
         g = r_hat if td_reward == "model" else returns  # the paper keeps the real n-step return
         m = project_distribution(g, discounts, next_probs, support, v_min, v_max)
-        q_values = (log_probs_a.exp() * support).sum(-1)
+        stats = torch.stack([(log_probs_a.exp() * support).sum(-1).mean(), next_phi.var(0).mean()])
     errors = [-(m * log_probs_a).sum(-1)]
     if r_hat is not None:
         errors.append((r_hat - returns).square())
     if phi_hat is not None:
         errors.append((phi_hat - next_phi).square().mean(1))
-    return torch.stack(errors), q_values
+    return torch.stack(errors), stats
 
 
 def priorities(errors, xi, replay: str):
@@ -584,7 +586,7 @@ if __name__ == "__main__":
                                       cap_scales=args.loss_scale_cap)
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
-    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/clip_fraction"]
+    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/clip_fraction", "charts/feature_variance"]
     stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
     stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
     window_stats = torch.zeros(len(stats_names), device=device)
@@ -673,7 +675,7 @@ if __name__ == "__main__":
                     target_network.reset_noise()
                     batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                     w = batch.weights
-                    errors, q_values = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
+                    errors, stats = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
                     component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
                     loss = (xi * component_losses).sum()  # Eq. (5)
                     if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
@@ -696,7 +698,7 @@ if __name__ == "__main__":
                             rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
                         loss_weights.add(component_losses)
                         clipped = (grad_norm > args.max_grad_norm).float()
-                        row = [torch.stack([loss, component_losses[0], q_values.mean(), clipped]), errors.mean(1)]
+                        row = [torch.stack([loss, component_losses[0], stats[0], clipped, stats[1]]), errors.mean(1)]
                         window_stats += torch.cat(row + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
 
                     if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log

@@ -203,3 +203,11 @@ def test_sparse_pendulum_states_counts_upright_runs_within_episodes():
     assert sparse_pendulum_states.longest_run(mask) == 150  # not 270: an episode ends at step 200
     assert sparse_pendulum_states.longest_run(mask[200:]) == 120
     assert sparse_pendulum_states.longest_run(np.zeros(400, bool)) == 0
+
+
+def test_compare_runs_bins_by_env_step():
+    import compare_runs
+    points = [(0, 1.0), (10, 3.0), (50, 5.0), (99, 7.0), (100, 9.0), (150, 100.0)]  # 150 is past the end
+    means = compare_runs.binned_means(points, np.linspace(0, 100, 3))  # bins [0, 50), [50, 100]
+    assert means == [2.0, 7.0]
+    assert np.isnan(compare_runs.binned_means([(80, 1.0)], np.linspace(0, 100, 3))[0])  # an empty bin

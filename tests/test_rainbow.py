@@ -139,7 +139,7 @@ SMOKE = ["--env-id", "ALE/Pong-v5", "--total-timesteps", "300", "--learning-star
          "--eval-episodes", "1", "--no-cuda"]
 KEYS = {"charts/SPS", "charts/gradient_steps_per_second", "losses/qf_loss", "losses/c51_loss", "losses/td_error",
         "charts/xi_q", "charts/beta", "charts/q_estimate", "eval/episodic_return", "charts/clip_fraction",
-        "losses/grad_norm_q"}
+        "losses/grad_norm_q", "charts/feature_variance"}
 MODES = [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("maper", "both"), ("maper", "reward"),
          ("maper", "transition")]
 
@@ -336,9 +336,15 @@ def test_the_fast_step_computes_the_plain_step():
     batch = filled_replay().sample(8, 0.5)
     net.reset_noise()
     target.reset_noise()
-    errors, _ = rainbow.losses(net, target, batch, support, "real", args.v_min, args.v_max)
+    errors, stats = rainbow.losses(net, target, batch, support, "real", args.v_min, args.v_max)
     expected = reference_errors(net, target, batch, support)
     torch.testing.assert_close(errors, expected, rtol=1e-5, atol=1e-6)
+    with torch.no_grad():  # the logged mean Q(s, a) and the features' spread: sum of squares / (B - 1)
+        log_probs, _ = reference_forward(net, batch.obs)
+        q = (log_probs[range(len(batch.actions)), batch.actions].exp() * support).sum(-1).mean()
+        next_phi = reference_forward(net, batch.next_obs)[1]
+        spread = ((next_phi - next_phi.mean(0)) ** 2).sum(0).div(len(next_phi) - 1).mean()
+    torch.testing.assert_close(stats, torch.stack([q, spread]), rtol=1e-5, atol=1e-7)
     grads = []
     for e in (errors, expected):
         net.zero_grad()
