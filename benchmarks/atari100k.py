@@ -58,6 +58,9 @@ def main():
     parser.add_argument("--seeds", nargs="+", type=int, default=[1])
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "atari100k")
+    parser.add_argument("--cpus-per-run", type=int, default=None,
+                        help="torch threads per run (default: this machine's cores / --workers); give 1 when two "
+                             "sweeps share the machine, or their threads outnumber the cores and every run crawls")
     parser.add_argument("--extra", default="", help="more flags for every run")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
@@ -72,6 +75,8 @@ def main():
                # a checkpoint every 10k steps, replay included: a run cut short (a session's end, a pre-emption)
                # goes on from there when the sweep is issued again, and its checkpoint is removed when it ends
                f"--extra=--eval-episodes 10 --checkpoint-frequency 10000 --save-buffer {args.extra}"]
+    if args.cpus_per_run is not None:
+        command += ["--cpus-per-run", str(args.cpus_per_run)]
     if args.report_only:
         command.append("--report-only")
     subprocess.run(command, check=True)
