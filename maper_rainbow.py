@@ -95,6 +95,9 @@ class Args:
     """hidden units of the dueling heads"""
     model_hidden_size: int = 64
     """hidden units of MaCN's model head (reward and transition outputs); small, so that MaCN costs little"""
+    model_head: Literal["mlp", "linear"] = "mlp"
+    """MaCN's model head: mlp (one hidden layer on the feature and the one-hot action, SPEC.md) or linear (one
+    linear map of the feature alone, not of the action: the paper's own Rainbow code)"""
 
     # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
@@ -398,7 +401,8 @@ def scale(obs: torch.Tensor) -> torch.Tensor:
 class MaCN(nn.Module):
     """DER's network with MaCN's model heads (Sec. 2.2): the CNN feature phi(s) feeds the dueling noisy
     C51 heads, and (phi(s), one-hot a) feeds one small head whose outputs are [R_hat, phi_hat(s_{t+n})]
-    (only the heads that are on): the predicted n-step return and the predicted feature n steps on."""
+    (only the heads that are on): the predicted n-step return and the predicted feature n steps on.
+    With --model-head linear the head is one linear map of phi(s) alone, as in the paper's own code."""
 
     def __init__(self, num_actions: int, args: Args, reward_head: bool, transition_head: bool):
         super().__init__()
@@ -411,8 +415,13 @@ class MaCN(nn.Module):
         self.advantage = nn.Sequential(NoisyLinear(FEATURES, h, std), nn.ReLU(),
                                        NoisyLinear(h, num_actions * args.num_atoms, std))
         outputs = int(reward_head) + FEATURES * int(transition_head)
-        mh = args.model_hidden_size
-        self.model = nn.Sequential(nn.Linear(FEATURES + num_actions, mh), nn.ReLU(), nn.Linear(mh, outputs)) if outputs else None
+        mh, self.linear_model = args.model_hidden_size, args.model_head == "linear"
+        if not outputs:
+            self.model = None
+        elif self.linear_model:  # the paper's code: R_hat and phi_hat linear in phi(s), the action not an input
+            self.model = nn.Linear(FEATURES, outputs)
+        else:
+            self.model = nn.Sequential(nn.Linear(FEATURES + num_actions, mh), nn.ReLU(), nn.Linear(mh, outputs))
 
     def forward(self, obs):
         """Log-probabilities of the return distribution (B, A, atoms) and the feature phi(s) (B, 576).
@@ -426,7 +435,7 @@ class MaCN(nn.Module):
         """R_hat(s, a) (B,) or None and phi_hat(s_{t+n}) (B, 576) or None."""
         if self.model is None:
             return None, None
-        out = self.model(torch.cat([phi, F.one_hot(actions, self.num_actions).float()], 1))
+        out = self.model(phi if self.linear_model else torch.cat([phi, F.one_hot(actions, self.num_actions).float()], 1))
         r_hat = out[:, 0] if self.reward_head else None
         phi_hat = out[:, int(self.reward_head):] if self.transition_head else None
         return r_hat, phi_hat

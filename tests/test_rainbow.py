@@ -366,3 +366,17 @@ def test_the_fast_step_computes_the_plain_step():
     for a, b in zip(net.parameters(), plain_net.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-8)
     assert all(not torch.equal(a, b) for a, b in zip(net.parameters(), before))  # the steps did move them
+
+
+def test_the_linear_model_head_is_the_papers_code_a_linear_map_of_the_feature_alone():
+    torch.manual_seed(0)
+    args = rainbow.Args(hidden_size=32, model_head="linear")
+    net = rainbow.MaCN(4, args, True, True)
+    phi = torch.rand(5, rainbow.FEATURES)
+    r_hat, phi_hat = net.predict(phi, torch.tensor([0, 1, 2, 3, 0]))
+    expected = phi @ net.model.weight.T + net.model.bias  # [R_hat, phi_hat], whatever the action
+    torch.testing.assert_close(torch.cat([r_hat[:, None], phi_hat], 1), expected)
+    torch.testing.assert_close(net.predict(phi, torch.tensor([3, 3, 3, 3, 3]))[0], r_hat)
+    mlp = rainbow.MaCN(4, rainbow.Args(hidden_size=32), True, True)  # SPEC's head does depend on the action
+    assert not torch.allclose(mlp.predict(phi, torch.zeros(5, dtype=torch.long))[0],
+                              mlp.predict(phi, torch.ones(5, dtype=torch.long))[0])
