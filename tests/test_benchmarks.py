@@ -211,3 +211,16 @@ def test_compare_runs_bins_by_env_step():
     means = compare_runs.binned_means(points, np.linspace(0, 100, 3))  # bins [0, 50), [50, 100]
     assert means == [2.0, 7.0]
     assert np.isnan(compare_runs.binned_means([(80, 1.0)], np.linspace(0, 100, 3))[0])  # an empty bin
+
+
+@pytest.mark.filterwarnings("ignore:An input array is constant")  # the model terms of the first case are all 0
+def test_rainbow_priorities_compares_the_two_sampling_rules_by_hand():
+    import rainbow_priorities
+    ce = np.array([1.0, 1.0, 2.0, 4.0])
+    same = rainbow_priorities.compare(np.array([1.0, 0.0, 0.0]), np.stack([ce, ce, ce]), alpha=1.0, eps=0.0)
+    assert same["tv"] == 0.0 and same["top_overlap"] == 1.0 and same["rho_sigma"] == 1.0
+    # sigma = CE + 2 * [0, 1, 0, 0] = [1, 3, 2, 4]: P_PER = [1, 1, 2, 4] / 8, P_MaPER = [1, 3, 2, 4] / 10
+    moved = rainbow_priorities.compare(np.array([1.0, 2.0, 0.0]), np.stack([ce, [0.0, 1.0, 0.0, 0.0], ce]), 1.0, 0.0)
+    assert np.isclose(moved["tv"], 0.5 * (abs(1 / 8 - 1 / 10) + abs(1 / 8 - 3 / 10) + abs(2 / 8 - 2 / 10) + abs(4 / 8 - 4 / 10)))
+    np.testing.assert_allclose(moved["mean"], [2.0, 0.5, 0.0])
+    assert moved["top_overlap"] == 1.0  # the top 10% of four is one transition: the CE of 4 in both
