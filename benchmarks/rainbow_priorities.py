@@ -9,7 +9,10 @@ xi, then
     model term alone;
   * the share of the 10% highest-priority transitions the two rules have in common;
   * the total-variation distance between the two sampling distributions, P(i) = p_i / sum p over the
-    sample with p = (sigma + eps)^alpha (Eq. 8): the share of the sampling mass MaPER puts elsewhere.
+    sample with p = (sigma + eps)^alpha (Eq. 8): the share of the sampling mass MaPER puts elsewhere;
+  * from the stored tree: the priority a new transition enters with (the largest sigma seen so far,
+    SPEC.md) over the median stored priority, and the share of the mass on transitions still at it
+    (never sampled since they came in).
 
 Any mode's checkpoint will do as long as both heads are on (`macn-per` trains them without using them for
 sampling: then the xi of that run's loss is what MaPER would have used).
@@ -31,7 +34,7 @@ import maper_rainbow as rainbow  # noqa: E402
 
 
 def sample_errors(path: Path, samples: int, seed: int) -> tuple:
-    """(xi (3,), errors (3, samples), alpha, eps, env step) of one checkpoint."""
+    """(xi (3,), errors (3, samples), alpha, eps, env step, new transitions' priority) of one checkpoint."""
     saved = torch.load(path, map_location="cpu", weights_only=False)
     if saved.get("script") != "maper_rainbow.py":
         raise SystemExit(f"{path}: not a maper_rainbow.py checkpoint")
@@ -46,7 +49,10 @@ def sample_errors(path: Path, samples: int, seed: int) -> tuple:
     replay = rainbow.FrameReplay(args.buffer_size, args.n_step, args.gamma, "cpu", True, alpha=args.per_alpha,
                                  eps=args.per_eps)
     replay.load_state_dict(saved["replay"])
-    complete = np.flatnonzero(replay.tree[np.arange(replay.size)] > 0)
+    stored = replay.tree[np.arange(replay.size)]
+    complete = np.flatnonzero(stored > 0)
+    p_new, p = (replay.max_sigma + args.per_eps) ** args.per_alpha, stored[complete]
+    entry = dict(ratio=p_new / np.median(p), share=p[np.isclose(p, p_new)].sum() / p.sum())
     slots = np.random.default_rng(seed).choice(complete, min(samples, len(complete)), replace=False)
     support = torch.linspace(args.v_min, args.v_max, args.num_atoms)
     errors = []
@@ -54,7 +60,8 @@ def sample_errors(path: Path, samples: int, seed: int) -> tuple:
         for chunk in np.array_split(slots, max(1, len(slots) // 128)):
             batch = rainbow.NStepBatch(*replay.transitions(chunk), torch.ones(len(chunk)), chunk)
             errors.append(rainbow.losses(net, target, batch, support, "real", args.v_min, args.v_max)[0])
-    return saved["xi"].numpy(), torch.cat(errors, 1).numpy().astype(np.float64), args.per_alpha, args.per_eps, saved["global_step"]
+    return (saved["xi"].numpy(), torch.cat(errors, 1).numpy().astype(np.float64), args.per_alpha, args.per_eps,
+            saved["global_step"], entry)
 
 
 def compare(xi: np.ndarray, errors: np.ndarray, alpha: float, eps: float) -> dict:
@@ -78,13 +85,14 @@ def main():
     args = parser.parse_args()
     torch.set_num_threads(1)
     print("| checkpoint | env step | ξ_R, ξ_T | mean (sd) of CE, ξ_R·δR², ξ_T·δT² | ρ(CE, σ) | ρ(CE, ξ_R·δR²) | ρ(CE, ξ_T·δT²) "
-          "| top-10% shared | TV distance |\n|---|---|---|---|---|---|---|---|---|")
+          "| top-10% shared | TV distance | new / median priority | mass at the new priority |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|")
     for path in args.checkpoints:
-        xi, errors, alpha, eps, step = sample_errors(path, args.samples, args.seed)
+        xi, errors, alpha, eps, step, entry = sample_errors(path, args.samples, args.seed)
         s = compare(xi, errors, alpha, eps)
         spread = ", ".join(f"{m:.3f} ({d:.3f})" for m, d in zip(s["mean"], s["std"]))
         print(f"| {path} | {step} | {xi[1]:.2f}, {xi[2]:.2f} | {spread} | {s['rho_sigma']:.2f} | {s['rho_r']:.2f} | "
-              f"{s['rho_t']:.2f} | {s['top_overlap']:.0%} | {s['tv']:.3f} |")
+              f"{s['rho_t']:.2f} | {s['top_overlap']:.0%} | {s['tv']:.3f} | {entry['ratio']:.1f} | {entry['share']:.1%} |")
 
 
 if __name__ == "__main__":
