@@ -1,7 +1,7 @@
 # MBPO (Janner et al. 2019) whose SAC has a Model-augmented Critic Network (MaCN) and samples both of
 # its replay pools with Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022.
 # Equation numbers refer to the MaPER paper; Table B.2 gives the defaults; the decisions it leaves
-# open are in README.md. Run: python maper_mbpo.py --env-id Hopper-v5
+# open are in docs/decisions.md. Run: python maper_mbpo.py --env-id Hopper-v5
 import copy
 import os
 import random
@@ -117,7 +117,7 @@ class Args:
     model_retain_epochs: int = 1
     """epochs of rollouts the model pool holds"""
 
-    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
+    # MaCN and MaPER (Sec. 2.2 of the paper; docs/decisions.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
     """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10)), on both pools"""
     model_heads: Literal["both", "reward", "transition", "none"] = "both"

@@ -1,7 +1,7 @@
 # Data-efficient Rainbow (van Hasselt et al. 2019) with a Model-augmented Critic Network (MaCN) and
 # Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022, on Atari. Equation
 # numbers refer to the MaPER paper; Table B.1 gives the defaults; the decisions it leaves open are in
-# README.md. Run: python maper_rainbow.py --env-id ALE/Pong-v5
+# docs/decisions.md. Run: python maper_rainbow.py --env-id ALE/Pong-v5
 import os
 import random
 import sys
@@ -70,7 +70,7 @@ class Args:
     """transitions per gradient step"""
     learning_starts: int = 1_600
     """agent steps of uniformly random actions before learning starts (DER's 1,600; the paper's Table B.1
-    says 5,000 for its 2M-step runs: see the README's Decisions)"""
+    says 5,000 for its 2M-step runs: see docs/decisions.md)"""
     learning_rate: float = 1e-4
     """Adam learning rate"""
     adam_eps: float = 1.5e-4
@@ -99,7 +99,7 @@ class Args:
     """MaCN's model head: mlp (one hidden layer on the feature and the one-hot action, SPEC.md) or linear (one
     linear map of the feature alone, not of the action: the paper's own Rainbow code)"""
 
-    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
+    # MaCN and MaPER (Sec. 2.2 of the paper; docs/decisions.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper"] = "maper"
     """uniform (the paper's RANDOM), per (priority = the C51 cross-entropy), maper (priority Eq. (10))"""
     model_heads: Literal["both", "reward", "transition", "none"] = "both"
@@ -121,7 +121,7 @@ class Args:
     loss_window: int = 64
     """gradient steps per update window of the dynamic loss weights"""
     loss_scale_cap: bool = True
-    """cap each model loss's magnitude scale so that its gradient on the CNN is no larger than the C51 loss's (README:
+    """cap each model loss's magnitude scale so that its gradient on the CNN is no larger than the C51 loss's (docs/decisions.md:
     on sparse games the window-0 scales let the reward loss swamp the C51 loss); --no-loss-scale-cap: the SAC/TD3 rule"""
 
     # Evaluation

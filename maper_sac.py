@@ -1,6 +1,6 @@
 # SAC with a Model-augmented Critic Network (MaCN) and Model-augmented Prioritized Experience Replay
 # (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; the decisions it leaves open are
-# in README.md. Run: python maper_sac.py --env-id HumanoidBulletEnv-v0
+# in docs/decisions.md. Run: python maper_sac.py --env-id HumanoidBulletEnv-v0
 import os
 import random
 import sys
@@ -88,7 +88,7 @@ class Args:
     alpha: float = 1.0
     """initial (with --autotune) or fixed entropy temperature"""
 
-    # MaCN and MaPER (Sec. 2.2 of the paper; README.md for the choices it leaves open)
+    # MaCN and MaPER (Sec. 2.2 of the paper; docs/decisions.md for the choices it leaves open)
     replay: Literal["uniform", "per", "maper", "lfiw"] = "maper"
     """uniform (the paper's RANDOM), per (priority |TD error|), maper (priority Eq. (10)), lfiw (uniform, the
     critic's errors weighted by likelihood-free importance weights, Sinha et al. 2020; common/lfiw.py)"""

@@ -1,5 +1,5 @@
 """Wall-clock per epoch of maper_mbpo.py, split into model training, rollouts and SAC updates, from the
-`time/*` scalars of runs made by benchmarks/run.py. The README's Hopper figures:
+`time/*` scalars of runs made by benchmarks/run.py. The Hopper figures of docs/results.md:
 
   python benchmarks/run.py --script maper_mbpo.py --env-ids Hopper-v5 --modes uniform maper --seeds 1 \
       --total-timesteps 7000 --workers 1 --out benchmarks/results/mbpo_hopper_time --extra="--eval-episodes 0"

@@ -22,7 +22,7 @@ interleaved in time, as speed comparisons need. `launch` is the only function th
 here (--backend local), as Ray tasks (--backend ray) or as Slurm jobs through submitit (--backend slurm);
 --workers is then the number of runs in flight at once.
 
-Example (the README's learning check):
+Example (the learning check of docs/results.md):
   python benchmarks/run.py --script maper_sac.py --env-ids Pendulum-v1 --modes uniform per maper \
       --seeds 1 2 3 --total-timesteps 20000 --out benchmarks/results/sac_pendulum \
       --extra="--train-frequency 1 --gradient-steps 1 --learning-starts 1000"

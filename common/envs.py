@@ -52,7 +52,7 @@ def make_sparse_humanoid(**kwargs) -> gym.Env:
 
 class NoisyTransitions(gym.Wrapper):
     """Adds independent N(0, std^2) noise to every observation and reward the agent receives (the paper's
-    Fig. C.5(c): "Gaussian noise N(0, 0.01) to rewards and next states"; see the README for why
+    Fig. C.5(c): "Gaussian noise N(0, 0.01) to rewards and next states"; see docs/decisions.md for why
     --env-noise-std 0.1 is that setting). The noise is drawn from the env's own generator, which
     reset(seed) seeds and checkpoints save, so a seeded run is reproducible and resumes exactly."""
 

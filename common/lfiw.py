@@ -11,8 +11,7 @@ logistic loss, the objective of the code attributed to the LfIW paper's first au
 paper's f-divergence bound. Both are minimised by the true ratio; the classifier's logit is log w
 itself (at the optimum, D = d_fast / (d_fast + d_slow), so logit D = log(d_fast / d_slow)), which
 makes w^(1/T) / mean(w^(1/T)) = B * softmax(logit / T): no exponential of a raw network output, no
-overflow, and the logistic loss's gradients stay bounded where the ratio is extreme. README:
-Decisions.
+overflow, and the logistic loss's gradients stay bounded where the ratio is extreme. docs/decisions.md.
 """
 
 import torch

@@ -1,13 +1,13 @@
 """Dynamic loss weights xi_k for the MaCN loss (Eq. 5) and the MaPER priority (Eq. 10).
 
 The paper adapts xi "by a dynamic method" (Liu et al. 2019, DWA; Liang & Zhang 2020) with temperature
-50. The details it leaves open are fixed here (and in README.md):
+50. The details it leaves open are fixed here (and in docs/decisions.md):
 
 * the components are k = Q (always first), then the model errors (reward, transition) that are on;
 * an update window is a fixed number of gradient steps; L_k(e) is the mean batch loss of component k
   over window e (`add` each step's losses, `end_window` at the end);
 * magnitude scales: after window 0, s_Q = 1 and s_k = L_Q(0) / L_k(0), fixed from then on;
-* with `cap_scales` (Rainbow; README.md: Decisions), the caller hands over, once per window, the norms
+* with `cap_scales` (Rainbow; docs/decisions.md), the caller hands over, once per window, the norms
   g_k of each unweighted loss's gradient on the shared network (`observe_gradients`); from window 1 on
   s_k = min(L_Q(0) / L_k(0), G_k), G_k the running geometric mean (factor `ema` per window) of
   g_Q / g_k: no model loss moves the shared network harder than the Q loss does, and a model loss whose

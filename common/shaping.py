@@ -5,7 +5,7 @@ networks of its own, trained on the SAC batches apart from the actor and the cri
 Both bonuses are computed when a transition is sampled, from the shaping networks as they are then
 (before their own step on the same batch), and added to the reward of the TD target only: MaCN's
 reward head keeps predicting the env's reward (Eq. 4's delta_R). A transition stored early is so not
-stuck with the large bonus its novelty earned then. README: Decisions.
+stuck with the large bonus its novelty earned then. docs/decisions.md.
 """
 
 import math
