@@ -224,3 +224,6 @@ def test_rainbow_priorities_compares_the_two_sampling_rules_by_hand():
     assert np.isclose(moved["tv"], 0.5 * (abs(1 / 8 - 1 / 10) + abs(1 / 8 - 3 / 10) + abs(2 / 8 - 2 / 10) + abs(4 / 8 - 4 / 10)))
     np.testing.assert_allclose(moved["mean"], [2.0, 0.5, 0.0])
     assert moved["top_overlap"] == 1.0  # the top 10% of four is one transition: the CE of 4 in both
+    ranked = np.array([1.0, 2.0, 3.0, 4.0])  # sigma = [1, 2, 5, 4]: the top one moves, the bottom one does not
+    swapped = rainbow_priorities.compare(np.array([1.0, 1.0, 0.0]), np.stack([ranked, [0.0, 0.0, 2.0, 0.0], ranked]), 1.0, 0.0)
+    assert swapped["top_overlap"] == 0.0 and np.isclose(swapped["rho_sigma"], 0.8)  # ranks 1 2 3 4 against 1 2 4 3
