@@ -12,12 +12,16 @@ episode, which must exceed 100 for any reward.
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-UPRIGHT = 0.2  # common/envs.py: SparsePendulum.UPRIGHT
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common.envs import SparsePendulum  # noqa: E402
+
+UPRIGHT = SparsePendulum.UPRIGHT  # the env's own band, rad from the top
 
 
 def longest_run(mask: np.ndarray, episode: int = 200) -> int:

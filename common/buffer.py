@@ -1,10 +1,11 @@
 """Replay buffer with uniform or proportional prioritised sampling (Schaul et al. 2016; MaPER Eqs. 7-9).
 
 Transitions are kept on the training device in a circular float32 array, one row per transition,
-[s | a | r | s' | terminated]; `obs`, `actions`, `rewards`, `next_obs` and `terminations` are views of its
-columns, and a sampled batch's fields are views of the gathered rows. With `prioritized=True` a `SumTree` holds p_i = (sigma_i + eps)^alpha for every stored
-transition; the caller computes sigma (|TD error| for PER, Eq. (10) for MaPER) and hands it back
-through `update_priorities` after each gradient step.
+[s | a | r | s' | terminated]; `obs`, `actions`, `rewards`, `next_obs` and `terminations` are views of
+its columns, and a sampled batch's fields are views of the gathered rows. With `prioritized=True` a
+`SumTree` holds p_i = (sigma_i + eps)^alpha for every stored transition; the caller computes sigma
+(|TD error| for PER, Eq. (10) for MaPER) and hands it back through `update_priorities` after each
+gradient step.
 """
 
 from typing import NamedTuple
