@@ -9,7 +9,7 @@ Beside figure1.png it writes figure1.md with the numbers the figure is read by: 
 step at which the (smoothed) TD error falls below half its peak, and Q estimate minus discounted return at
 given steps. It reads the TensorBoard logs in --out/runs (run folders named {env}__{mode}__{seed}).
 
-  python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_figure1 --at 50000 100000 150000
+  python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
 """
 
 import argparse
