@@ -5,9 +5,10 @@
     and for modes with model heads the reward and transition errors (dashed, dotted);
 (c) the critics' estimate at the start of the evaluation episodes (eval/q_estimate, solid) against the
     discounted return those episodes got (eval/discounted_return, dashed), per mode.
-Beside figure1.png it writes figure1.md with the numbers the figure is read by: per mode, the first env
-step at which the (smoothed) TD error falls below half its peak, and Q estimate minus discounted return at
-given steps. It reads the TensorBoard logs in --out/runs (run folders named {env}__{mode}__{seed}).
+Beside figure1.png it writes figure1.md with the numbers the figure is read by: per mode, the (smoothed)
+TD error at given steps, the first env step at which it falls below half its peak (the peak taken after a
+warm-up: the TD error spikes as learning starts, and that spike halves within a few thousand steps in
+every mode), and Q estimate minus discounted return at the same steps. It reads the TensorBoard logs in --out/runs (run folders named {env}__{mode}__{seed}).
 
   python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
 """
@@ -57,34 +58,40 @@ def across_seeds(seed_runs: list, tag: str, width: int = 1):
     return steps, values.mean(0), values.min(0), values.max(0)
 
 
-def half_peak_step(steps: np.ndarray, values: np.ndarray):
-    """The first step after the peak at which the series is below half the peak, or None."""
-    peak = int(np.argmax(values))
+def half_peak_step(steps: np.ndarray, values: np.ndarray, warmup: int = 0):
+    """The first step after the peak at which the series is below half the peak, or None; the peak is
+    sought from `warmup` steps after the series' first step on."""
+    start = int(np.searchsorted(steps, steps[0] + warmup))
+    if start == len(steps):
+        return None
+    peak = start + int(np.argmax(values[start:]))
     below = np.flatnonzero(values[peak:] < values[peak] / 2)
     return int(steps[peak + below[0]]) if below.size else None
 
 
-def gap_at(steps: np.ndarray, q: np.ndarray, g: np.ndarray, step: int):
-    """Q estimate minus discounted return at the evaluation nearest `step` (None if none is within 5%)."""
+def value_at(steps: np.ndarray, values: np.ndarray, step: int):
+    """The value at the logged step nearest `step` (None if none is within 5% of it)."""
     i = int(np.argmin(np.abs(steps - step)))
-    return float(q[i] - g[i]) if abs(int(steps[i]) - step) <= 0.05 * step else None
+    return float(values[i]) if abs(int(steps[i]) - step) <= 0.05 * step else None
 
 
-def summary(runs: dict, width: int, at: list) -> list:
-    lines = ["| mode | seeds | TD error below half its peak at step | " + " | ".join(f"Q - G at {s:,}" for s in at)
-             + " | final eval return |", "|---|---|---|" + "---|" * (len(at) + 1)]
+def summary(runs: dict, width: int, at: list, warmup: int) -> list:
+    """figure1.md's table: per mode, the TD error at the `at` steps and when it halved, Q - G at the same steps."""
+    lines = ["| mode | seeds | " + " | ".join(f"TD error at {s:,}" for s in at)
+             + f" | TD error below half its peak (after {warmup:,} steps) at step | "
+             + " | ".join(f"Q - G at {s:,}" for s in at) + " | final eval return |",
+             "|---|---|" + "---|" * (2 * len(at) + 2)]
+    fmt = lambda value, spec: "n/a" if value is None else format(value, spec)  # noqa: E731
     for mode, seed_runs in runs.items():
         td = across_seeds(seed_runs, "losses/td_error", width)
-        half = half_peak_step(td[0], td[1]) if td else None
-        gaps = []
+        tds = [fmt(value_at(td[0], td[1], step) if td else None, ".3g") for step in at]
+        half = half_peak_step(td[0], td[1], warmup) if td else None
         q, g = across_seeds(seed_runs, "eval/q_estimate"), across_seeds(seed_runs, "eval/discounted_return")
-        for step in at:
-            gap = gap_at(q[0], q[1], g[1], step) if q and g else None
-            gaps.append("n/a" if gap is None else f"{gap:+.1f}")
+        gaps = [fmt(value_at(q[0], q[1] - g[1], step) if q and g else None, "+.1f") for step in at]
         final = across_seeds(seed_runs, "eval/episodic_return")
         final = "n/a" if final is None else f"{final[1][-1]:.1f}"
         half = "never" if half is None else f"{half:,}"
-        lines.append(f"| {mode} | {len(seed_runs)} | {half} | " + " | ".join(gaps) + f" | {final} |")
+        lines.append(f"| {mode} | {len(seed_runs)} | " + " | ".join(tds) + f" | {half} | " + " | ".join(gaps) + f" | {final} |")
     return lines
 
 
@@ -93,7 +100,9 @@ def main():
     parser.add_argument("--out", type=Path, required=True, help="a benchmarks/run.py results folder")
     parser.add_argument("--smooth", type=int, default=10, help="update windows in the moving average of panel (b)")
     parser.add_argument("--at", type=int, nargs="*", default=[50_000, 100_000, 150_000],
-                        help="env steps at which figure1.md gives Q estimate minus discounted return")
+                        help="env steps at which figure1.md gives the TD error and Q estimate minus discounted return")
+    parser.add_argument("--warmup", type=int, default=10_000,
+                        help="env steps after the first logged TD error before its peak is sought (the spike as learning starts)")
     args = parser.parse_args()
     runs = read_runs(args.out)
     if not runs:
@@ -126,7 +135,7 @@ def main():
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(args.out / "figure1.png", dpi=120)
-    lines = summary(runs, args.smooth, args.at)
+    lines = summary(runs, args.smooth, args.at, args.warmup)
     (args.out / "figure1.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

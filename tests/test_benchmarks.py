@@ -112,8 +112,10 @@ def test_a_run_that_died_is_resumed_from_its_checkpoint(tmp_path):
 def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
-    # mode a: TD error 1, 4, 3, 1.5 (peak 4 at step 200, below 2 at step 400); mode b: 1, 1, 0.4 (below 0.5 at 300)
-    td = {"a": [1.0, 4.0, 3.0, 1.5], "b": [1.0, 1.0, 0.4, 0.4]}
+    # TD errors at steps 100..400; the peak is sought from step 200 on (--warmup 100):
+    # a: peak 4 at 200, below 2 at 400; b: peak 1 at 200, below 0.5 at 300; c: the early 5 is warm-up,
+    # peak 2 at 300, below 1 at 400 (without the warm-up it would be 200)
+    td = {"a": [1.0, 4.0, 3.0, 1.2], "b": [1.0, 1.0, 0.4, 0.4], "c": [5.0, 1.0, 2.0, 0.8]}
     for mode in td:
         for seed in (1, 2):
             writer = SummaryWriter(tmp_path / "runs" / f"Env-v0__{mode}__{seed}")
@@ -125,12 +127,14 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
                 writer.add_scalar("eval/episodic_return", 100.0 * seed, step)
             writer.close()
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "figure1.py"), "--out", str(tmp_path),
-                             "--smooth", "1", "--at", "200", "400"], capture_output=True, text=True, timeout=300)
+                             "--smooth", "1", "--at", "200", "400", "--warmup", "100"],
+                            capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     rows = (tmp_path / "figure1.md").read_text().splitlines()
-    # Q - G: at 200 the seeds' means 11.5 - 8; at 400 9 - 10.5; final return the mean of 100 and 200
-    assert rows[2] == "| a | 2 | 400 | +3.5 | -1.5 | 150.0 |"
-    assert rows[3] == "| b | 2 | 300 | +3.5 | -1.5 | 150.0 |"
+    # TD error at 200 and 400; Q - G: at 200 the seeds' means 11.5 - 8, at 400 9 - 10.5; final return the mean of 100 and 200
+    assert rows[2] == "| a | 2 | 4 | 1.2 | 400 | +3.5 | -1.5 | 150.0 |"
+    assert rows[3] == "| b | 2 | 1 | 0.4 | 300 | +3.5 | -1.5 | 150.0 |"
+    assert rows[4] == "| c | 2 | 1 | 0.8 | 400 | +3.5 | -1.5 | 150.0 |"
     assert (tmp_path / "figure1.png").stat().st_size > 10_000
 
 
