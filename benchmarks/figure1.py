@@ -8,7 +8,8 @@
 Beside figure1.png it writes figure1.md with the numbers the figure is read by: per mode, the (smoothed)
 TD error at given steps, the first env step at which it falls below half its peak (the peak taken after a
 warm-up: the TD error spikes as learning starts, and that spike halves within a few thousand steps in
-every mode), and Q estimate minus discounted return at the same steps. It reads the TensorBoard logs in --out/runs (run folders named {env}__{mode}__{seed}).
+every mode), and Q estimate minus discounted return at the same steps. It reads the TensorBoard logs
+in --out/runs (run folders named {env}__{mode}__{seed}).
 
   python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
 """
@@ -81,7 +82,10 @@ def summary(runs: dict, width: int, at: list, warmup: int) -> list:
              + f" | TD error below half its peak (after {warmup:,} steps) at step | "
              + " | ".join(f"Q - G at {s:,}" for s in at) + " | final eval return |",
              "|---|---|" + "---|" * (2 * len(at) + 2)]
-    fmt = lambda value, spec: "n/a" if value is None else format(value, spec)  # noqa: E731
+
+    def fmt(value, spec: str) -> str:
+        return "n/a" if value is None else format(value, spec)
+
     for mode, seed_runs in runs.items():
         td = across_seeds(seed_runs, "losses/td_error", width)
         tds = [fmt(value_at(td[0], td[1], step) if td else None, ".3g") for step in at]
@@ -104,6 +108,8 @@ def main():
     parser.add_argument("--warmup", type=int, default=10_000,
                         help="env steps after the first logged TD error before its peak is sought (the spike as learning starts)")
     args = parser.parse_args()
+    if args.warmup < 0 or args.smooth < 1:
+        parser.error("--warmup must be >= 0 and --smooth >= 1")
     runs = read_runs(args.out)
     if not runs:
         parser.error(f"no run folders ({{env}}__{{mode}}__{{seed}}) in {args.out / 'runs'}")
