@@ -8,8 +8,9 @@ The paper adapts xi "by a dynamic method" (Liu et al. 2019, DWA; Liang & Zhang 2
   over window e (`add` each step's losses, `end_window` at the end);
 * magnitude scales: after window 0, s_Q = 1 and s_k = L_Q(0) / L_k(0), fixed from then on;
 * with `cap_scales` (Rainbow; docs/decisions.md), the caller hands over, once per window, the norms
-  g_k of each unweighted loss's gradient on the shared network (`observe_gradients`); from window 1 on
-  s_k = min(L_Q(0) / L_k(0), G_k), G_k the running geometric mean (factor `ema` per window) of
+  g_k of each unweighted loss's gradient on the shared network (`observe_gradients`); at the end of
+  each window from window 1 on, s_k = min(L_Q(0) / L_k(0), G_k) (so window 1 itself still runs on the
+  uncapped window-0 scales), G_k the running geometric mean (factor `ema` per window) of
   g_Q / g_k: no model loss moves the shared network harder than the Q loss does, and a model loss whose
   gradient shrinks keeps its window-0 scale (the paper's curriculum: the TD part takes over);
 * DWA: from window 2 on, r_k = L_k(e-1) / L_k(e-2) and lambda_k = K exp(r_k / T) / sum_j exp(r_j / T);
