@@ -125,11 +125,12 @@ def read_scalars(run_dir: Path) -> dict:
 
 
 def git_commit() -> str:
-    """The commit the scripts ran from, with "+dirty" when the work tree had uncommitted changes."""
+    """The commit the scripts ran from, with "+dirty" when tracked files other than benchmarks/results/ had
+    uncommitted changes (a sweep rewrites its own reports there, which changes no run)."""
     def git(*a):
         return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     commit = git("rev-parse", "HEAD") or "unknown"
-    return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results") else "")
 
 
 PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "mujoco", "ale-py", "tyro")

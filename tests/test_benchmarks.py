@@ -231,3 +231,22 @@ def test_rainbow_priorities_compares_the_two_sampling_rules_by_hand():
     ranked = np.array([1.0, 2.0, 3.0, 4.0])  # sigma = [1, 2, 5, 4]: the top one moves, the bottom one does not
     swapped = rainbow_priorities.compare(np.array([1.0, 1.0, 0.0]), np.stack([ranked, [0.0, 0.0, 2.0, 0.0], ranked]), 1.0, 0.0)
     assert swapped["top_overlap"] == 0.0 and np.isclose(swapped["rho_sigma"], 0.8)  # ranks 1 2 3 4 against 1 2 4 3
+
+
+def test_provenance_calls_a_tree_dirty_for_code_changes_and_not_for_its_own_reports(tmp_path, monkeypatch):
+    import run
+    def git(*a):
+        subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True)
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "script.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "results" / "report.md").write_text("old\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    monkeypatch.setattr(run, "ROOT", tmp_path)
+    assert not run.git_commit().endswith("+dirty")
+    (tmp_path / "benchmarks" / "results" / "report.md").write_text("new\n")  # what a sweep rewrites
+    (tmp_path / "untracked.py").write_text("")
+    assert not run.git_commit().endswith("+dirty")
+    (tmp_path / "script.py").write_text("x = 2\n")
+    assert run.git_commit().endswith("+dirty")
