@@ -11,6 +11,12 @@ with --reference atari), or else by the min and max of all the runs of that env 
 Only complete seeds enter the aggregates across envs: a mode's seeds must have a result in every env.
 
   python benchmarks/aggregate.py --results benchmarks/results/atari100k_der --reference atari
+
+Several folders compare variants that ran into different folders (a mode found in more than one is
+named mode@folder), restricted with --envs to the envs they share, the report going to --out:
+
+  python benchmarks/aggregate.py --results benchmarks/results/atari100k_der_ls1600
+      benchmarks/results/atari100k_paperhead --envs ALE/KungFuMaster-v5 --reference atari --out variants.md
 """
 
 import argparse
@@ -40,6 +46,21 @@ def load_scores(results: Path) -> dict:
         if r["final_eval"] is not None:
             scores.setdefault((r["env_id"], r["mode"]), {})[int(r["seed"])] = float(r["final_eval"])
     return scores
+
+
+def load_folders(folders: list) -> dict:
+    """load_scores of several folders into one dict; a mode that more than one folder holds is renamed
+    mode@folder-name in every folder that holds it."""
+    loaded = [(folder, load_scores(folder)) for folder in folders]
+    holders = {}
+    for folder, scores in loaded:
+        for _, mode in scores:
+            holders.setdefault(mode, set()).add(folder)
+    merged = {}
+    for folder, scores in loaded:
+        for (env, mode), by_seed in scores.items():
+            merged[env, mode if len(holders[mode]) == 1 else f"{mode}@{folder.name}"] = by_seed
+    return merged
 
 
 def normaliser(scores: dict, reference: dict | None):
@@ -159,13 +180,23 @@ def report(scores: dict, envs: list, modes: list, reference: dict | None, label:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--results", type=Path, required=True, help="a benchmarks/run.py --out folder")
+    parser.add_argument("--results", type=Path, nargs="+", required=True, help="benchmarks/run.py --out folders")
     parser.add_argument("--reference", choices=["atari", "minmax"], default="minmax",
                         help="atari: human-normalised (random and human scores of atari100k.py); minmax: per env")
+    parser.add_argument("--envs", nargs="+", default=None, help="only these envs (default: every env found)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="the markdown report (default: aggregate.md in the folder; needed with several folders)")
     args = parser.parse_args()
-    scores = load_scores(args.results)
+    if len(args.results) > 1 and args.out is None:
+        parser.error("with several --results folders, say where the report goes with --out")
+    scores = load_folders(args.results)
+    if args.envs:
+        missing = sorted(set(args.envs) - {env for env, _ in scores})
+        if missing:
+            parser.error(f"no finished runs of {missing} in {[str(f) for f in args.results]}")
+        scores = {key: value for key, value in scores.items() if key[0] in args.envs}
     if not scores:
-        parser.error(f"no finished runs in {args.results}")
+        parser.error(f"no finished runs in {[str(f) for f in args.results]}")
     envs = sorted({env for env, _ in scores})
     modes = sorted({mode for _, mode in scores})
     reference, label = None, "min-max normalised"
@@ -175,9 +206,11 @@ def main():
         reference = {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
         label = "human-normalised"
     text, matrices = report(scores, envs, modes, reference, label)
-    (args.results / "aggregate.md").write_text(text)
+    out = args.out or args.results[0] / "aggregate.md"
+    out.write_text(text)
     if matrices:
-        plot_profile(matrices, args.results / "profile.png", label + " score τ")
+        plot_profile(matrices, out.with_name(out.stem + "_profile.png") if args.out else out.parent / "profile.png",
+                     label + " score τ")
     print(text)
 
 

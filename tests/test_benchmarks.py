@@ -250,3 +250,30 @@ def test_provenance_calls_a_tree_dirty_for_code_changes_and_not_for_its_own_repo
     assert not run.git_commit().endswith("+dirty")
     (tmp_path / "script.py").write_text("x = 2\n")
     assert run.git_commit().endswith("+dirty")
+
+
+def test_variants_in_several_folders_are_compared_on_the_envs_asked_for(tmp_path, monkeypatch, capsys):
+    def record(folder, env, mode, seed, score):
+        (tmp_path / folder / "records").mkdir(parents=True, exist_ok=True)
+        (tmp_path / folder / "records" / f"{env}__{mode}__{seed}.json").write_text(json.dumps(
+            dict(env_id=env, mode=mode, seed=seed, returncode=0, curve=[[100, score]])))
+    for seed, (a, b, c) in enumerate([(0.0, 10.0, 5.0), (2.0, 8.0, 5.0)], start=1):
+        record("base", "E", "per", seed, a)
+        record("base", "E", "maper", seed, b)
+        record("base", "F", "maper", seed, 1.0)  # an env the other folder lacks
+        record("variant", "E", "maper", seed, c)
+    merged = aggregate.load_folders([tmp_path / "base", tmp_path / "variant"])
+    assert merged["E", "per"] == {1: 0.0, 2: 2.0}  # in one folder only: its own name
+    assert merged["E", "maper@base"] == {1: 10.0, 2: 8.0} and merged["E", "maper@variant"] == {1: 5.0, 2: 5.0}
+    command = ["aggregate.py", "--results", str(tmp_path / "base"), str(tmp_path / "variant")]
+    monkeypatch.setattr(sys, "argv", command)
+    with pytest.raises(SystemExit):
+        aggregate.main()
+    assert "--out" in capsys.readouterr().err
+    out = tmp_path / "variants.md"
+    monkeypatch.setattr(sys, "argv", command + ["--envs", "E", "--out", str(out)])
+    aggregate.main()
+    text = out.read_text()
+    # min-max bounds over E's runs (0, 10): maper@base's mean 9 -> 0.9; F is left out, so every mode counts
+    assert "| E | maper@base | 2 | 9.0 [" in text and "| 0.900 |" in text and "| F |" not in text
+    assert "P(maper@base > maper@variant) = 1.000" in text and (tmp_path / "variants_profile.png").exists()
