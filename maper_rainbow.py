@@ -106,6 +106,11 @@ class Args:
     """MaCN's model heads; `none` is DER's original network"""
     loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
     """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
+    reward_error: Literal["sample", "paper"] = "sample"
+    """MaCN's reward error: per sample, delta_R^2 = (R_hat_i - G_i)^2 (Eq. (10), SPEC.md), or as the paper's own
+    Rainbow code computes it, 1/2 sum_j (R_hat_i - G_j)^2 over the batch (its (B, 1) prediction minus the (B,)
+    returns broadcasts: the head learns the batch's mean return; docs/decisions.md). `paper` is for comparisons
+    with that code only"""
     td_reward: Literal["model", "real"] = "real"
     """n-step return in the TD target: the real one (the paper's choice for Rainbow) or MaCN's prediction (detached)"""
     per_alpha: float = 0.5
@@ -177,6 +182,8 @@ def check_args(args: Args):
     if args.replay == "maper" and args.model_heads == "none":
         fail("--replay maper needs at least one model head: use --model-heads both|reward|transition, "
              "or --replay uniform|per for DER's original network")
+    if args.reward_error == "paper" and args.model_heads in ("none", "transition"):
+        fail("--reward-error paper needs the reward head: --model-heads both|reward")
     if args.td_reward == "model" and args.model_heads in ("none", "transition"):
         fail("--td-reward model needs the reward head: --model-heads both|reward")
     if args.eval_frequency < 0 or args.eval_episodes < 0 or args.eval_max_steps < 0:
@@ -465,10 +472,12 @@ def project_distribution(returns, discounts, next_probs, support, v_min: float, 
     return m
 
 
-def losses(q_network, target_network, batch, support, td_reward: str, v_min: float, v_max: float):
+def losses(q_network, target_network, batch, support, td_reward: str, v_min: float, v_max: float,
+           reward_error: str = "sample"):
     """Per-sample errors on a batch: the components that are on, stacked (K, B) in the order Q, R, T:
     the C51 cross-entropy (Rainbow's TD error, the Q part of Eqs. 5 and 10), delta_R^2 with
-    delta_R = R_hat(s, a) - G^(n), and mean_dims((phi_hat - phi(s_{t+n}))^2) against the detached
+    delta_R = R_hat(s, a) - G^(n) (reward_error "paper": 1/2 sum_j (R_hat_i - G_j)^2 over the batch, the
+    paper's own code), and mean_dims((phi_hat - phi(s_{t+n}))^2) against the detached
     feature of the bootstrap state; and, for logging, the batch's mean Q(s, a) and the spread of the
     features, the variance over the batch of phi(s_{t+n}) averaged over the 576 dims (what the transition
     error is small against: a trunk whose features stop varying makes that error small too)."""
@@ -488,7 +497,10 @@ def losses(q_network, target_network, batch, support, td_reward: str, v_min: flo
         stats = torch.stack([(log_probs_a.exp() * support).sum(-1).mean(), next_phi.var(0).mean()])
     errors = [-(m * log_probs_a).sum(-1)]
     if r_hat is not None:
-        errors.append((r_hat - returns).square())
+        if reward_error == "sample":
+            errors.append((r_hat - returns).square())
+        else:  # the paper's code: (B, 1) - (B,) is a (B, B) matrix, summed over the batch's returns, halved
+            errors.append(0.5 * (r_hat[:, None] - returns[None]).square().sum(1))
     if phi_hat is not None:
         errors.append((phi_hat - next_phi).square().mean(1))
     return torch.stack(errors), stats
@@ -684,7 +696,8 @@ if __name__ == "__main__":
                     target_network.reset_noise()
                     batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                     w = batch.weights
-                    errors, stats = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max)
+                    errors, stats = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max,
+                                           args.reward_error)
                     component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
                     loss = (xi * component_losses).sum()  # Eq. (5)
                     if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN

@@ -60,6 +60,9 @@ MODES = {
     "maper-reward": "--replay maper --model-heads reward",
     "maper-transition": "--replay maper --model-heads transition",
     "maper-fixed": "--replay maper --loss-weighting fixed",
+    # Rainbow only: MaPER as the paper's own Rainbow code computes it (its linear heads, window-0 scales and
+    # batch-broadcast reward error; docs/decisions.md)
+    "maper-paper": "--replay maper --model-heads both --model-head linear --reward-error paper --no-loss-scale-cap",
     "lfiw": "--replay lfiw --model-heads none",  # LfIW (Sinha et al. 2020), SAC and TD3 only
     "macn-lfiw": "--replay lfiw --model-heads both",  # "MaCN with LfIW", Fig. 4(a)
     # reward shaping for the sparse-reward tasks (Table 2), SAC only

@@ -205,6 +205,7 @@ def test_same_seed_gives_the_same_run(tmp_path):
     (["--learning-starts", "3"], "must exceed --n-step"),
     (["--learning-starts", "300"], "no gradient step would run"),
     (["--td-reward", "model", "--model-heads", "transition"], "needs the reward head"),
+    (["--reward-error", "paper", "--model-heads", "transition"], "--reward-error paper needs the reward head"),
     (["--v-min", "5", "--v-max", "-5"], "--v-min < --v-max"),
 ])
 def test_bad_input_is_refused_at_start_up(tmp_path, flags, message):
@@ -380,3 +381,34 @@ def test_the_linear_model_head_is_the_papers_code_a_linear_map_of_the_feature_al
     mlp = rainbow.MaCN(4, rainbow.Args(hidden_size=32), True, True)  # SPEC's head does depend on the action
     assert not torch.allclose(mlp.predict(phi, torch.zeros(5, dtype=torch.long))[0],
                               mlp.predict(phi, torch.ones(5, dtype=torch.long))[0])
+
+
+def test_the_papers_reward_error_sets_each_prediction_against_every_return_of_the_batch():
+    """--reward-error paper, by hand: 1/2 sum_j (R_hat_i - G_j)^2 (the paper's code's (B, 1) - (B,)
+    broadcast); the C51 and transition rows do not change."""
+    torch.manual_seed(0)
+    args = rainbow.Args(hidden_size=32, model_head="linear", v_min=-2.0, v_max=2.0)
+    net, target = (rainbow.MaCN(4, args, True, True) for _ in range(2))
+    with torch.no_grad():  # R_hat = 1 in every state
+        net.model.weight[0] = 0.0
+        net.model.bias[0] = 1.0
+    support = torch.linspace(args.v_min, args.v_max, args.num_atoms)
+    batch = filled_replay().sample(3, 0.5)._replace(returns=torch.tensor([0.0, 1.0, 3.0]))
+    sample, _ = rainbow.losses(net, target, batch, support, "real", args.v_min, args.v_max)
+    paper, _ = rainbow.losses(net, target, batch, support, "real", args.v_min, args.v_max, reward_error="paper")
+    torch.testing.assert_close(sample[1], torch.tensor([1.0, 0.0, 4.0]))  # (1 - G_i)^2
+    torch.testing.assert_close(paper[1], torch.tensor([2.5, 2.5, 2.5]))  # 1/2 (1 + 0 + 4), whatever i
+    torch.testing.assert_close(paper[[0, 2]], sample[[0, 2]])
+
+
+def test_the_training_loop_uses_the_papers_reward_error(tmp_path):
+    # one gradient step, logged as its own window: Pong's first 100 random steps score nothing, so every
+    # n-step return is 0 and the paper's error is B/2 = 4 times the per-sample one, on the same first batch
+    logged = {}
+    for name in ("sample", "paper"):
+        run_script("maper_rainbow.py", tmp_path, *SMOKE, "--total-timesteps", "101", "--loss-window", "1",
+                   "--eval-episodes", "0", "--replay", "maper", "--reward-error", name, "--run-name", name)
+        logged[name] = scalars(tmp_path / "runs" / name)
+    first = {name: values["losses/reward_error"] for name, values in logged.items()}
+    assert len(first["sample"]) == 1 and first["sample"][0] > 0
+    assert first["paper"][0] == pytest.approx(4 * first["sample"][0], rel=1e-4)
