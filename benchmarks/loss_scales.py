@@ -1,7 +1,8 @@
 """Is one part of MaCN's loss swamping the others? From Rainbow runs' TensorBoard folders, the medians over
 the update windows after --after env steps of: each component's xi, its weighted gradient norm on the CNN
 (`losses/grad_norm_q|r|t`, measured once per window) and the share of gradient steps whose norm was
-clipped (`charts/clip_fraction`).
+clipped (`charts/clip_fraction`), and the features' spread (`charts/feature_variance`: what the transition
+error is small against; a trunk whose features stop varying makes every model error small).
 
   python maper_rainbow.py --env-id ALE/RoadRunner-v5 --total-timesteps 12000 --eval-episodes 0 --run-name rr_cap
   python maper_rainbow.py --env-id ALE/RoadRunner-v5 --total-timesteps 12000 --eval-episodes 0 \\
@@ -17,7 +18,7 @@ import numpy as np
 from run import read_scalars  # benchmarks/run.py, beside this file
 
 KEYS = ["charts/xi_r", "charts/xi_t", "losses/grad_norm_q", "losses/grad_norm_r", "losses/grad_norm_t",
-        "charts/clip_fraction"]
+        "charts/feature_variance", "charts/clip_fraction"]
 
 
 def medians(run_dir: Path, after: int) -> tuple:
@@ -32,7 +33,8 @@ def main():
     parser.add_argument("runs", nargs="+", type=Path, help="TensorBoard folders of maper_rainbow.py runs")
     parser.add_argument("--after", type=int, default=5200, help="env steps to skip (learning starts at 5,000)")
     args = parser.parse_args()
-    print("| run | windows | ξ_R | ξ_T | ‖∇ ξ_Q L_Q‖ | ‖∇ ξ_R L_R‖ | ‖∇ ξ_T L_T‖ | clipped steps |\n|---|---|---|---|---|---|---|---|")
+    print("| run | windows | ξ_R | ξ_T | ‖∇ ξ_Q L_Q‖ | ‖∇ ξ_R L_R‖ | ‖∇ ξ_T L_T‖ | feature variance | clipped steps |\n"
+          "|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         m, windows = medians(run, args.after)
         print(f"| {run.name} | {windows} | " + " | ".join(f"{m[k]:.3g}" for k in KEYS[:-1]) + f" | {m[KEYS[-1]]:.0%} |")
