@@ -155,12 +155,27 @@ def environment() -> dict:
                 device=torch.cuda.get_device_name(0) if cuda else "cpu")
 
 
+# the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone
+LEARNING_TAGS = ("losses/", "charts/xi_", "charts/clip_fraction", "charts/feature_variance", "charts/q_estimate",
+                 "charts/is_weight_mean", "charts/beta")
+
+
+def thinned(series: list, points: int = 100) -> list:
+    """At most `points` (step, value) pairs: the means over consecutive, nearly equal chunks of the series,
+    each at its chunk's last step."""
+    if len(series) <= points:
+        return [list(pair) for pair in series]
+    return [[series[c[-1]][0], float(np.mean([series[i][1] for i in c]))]
+            for c in np.array_split(np.arange(len(series)), points)]
+
+
 def summarise(run_dir: Path) -> dict:
-    """What the results tables need from one run's TensorBoard scalars."""
+    """What the results tables need from one run's TensorBoard scalars, and its learning signals thinned."""
     scalars = read_scalars(run_dir) if run_dir.exists() else {}
     last = lambda key: scalars[key][-1][1] if scalars.get(key) else None  # noqa: E731
     return dict(curve=scalars.get("eval/episodic_return", []), train_returns=scalars.get("charts/episodic_return", []),
-                sps=last("charts/SPS"), gps=last("charts/gradient_steps_per_second"))
+                sps=last("charts/SPS"), gps=last("charts/gradient_steps_per_second"),
+                learning={tag: thinned(values) for tag, values in sorted(scalars.items()) if tag.startswith(LEARNING_TAGS)})
 
 
 def mean_std(values) -> str:
@@ -265,7 +280,7 @@ def main():
         if (out / "runs" / run["name"]).is_dir():  # the run's own folder: run.json beside its logs
             (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
         record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
-                      **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns")})
+                      **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns", "learning")})
         run.update(commit=provenance["commit"], dirty=provenance["dirty"])
         path = out / "records" / f"{run['name']}.json"
         path.with_suffix(".tmp").write_text(json.dumps(record))

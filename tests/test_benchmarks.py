@@ -74,6 +74,9 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     record = json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text())
     assert record["returncode"] == 0 and record["seed"] == 1 and len(record["curve"]) == 1
     assert record["commit"] and "--replay uniform" in record["command"]
+    # the learning signals, thinned, outlive the run's TensorBoard folder
+    assert "losses/qf_loss" in record["learning"] and "eval/episodic_return" not in record["learning"]
+    assert all(0 < len(series) <= 100 for series in record["learning"].values())
     # provenance, beside the run's logs and in its record
     provenance = json.loads((tmp_path / "runs" / "Pendulum-v1__uniform__1" / "run.json").read_text())
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
@@ -231,6 +234,16 @@ def test_rainbow_priorities_compares_the_two_sampling_rules_by_hand():
     ranked = np.array([1.0, 2.0, 3.0, 4.0])  # sigma = [1, 2, 5, 4]: the top one moves, the bottom one does not
     swapped = rainbow_priorities.compare(np.array([1.0, 1.0, 0.0]), np.stack([ranked, [0.0, 0.0, 2.0, 0.0], ranked]), 1.0, 0.0)
     assert swapped["top_overlap"] == 0.0 and np.isclose(swapped["rho_sigma"], 0.8)  # ranks 1 2 3 4 against 1 2 4 3
+
+
+def test_a_record_thins_a_long_series_to_chunk_means_at_each_chunks_last_step():
+    import run
+    series = [(10 * i, float(i)) for i in range(250)]  # 250 points into 100 chunks: 50 of 3, then 50 of 2
+    thin = run.thinned(series)
+    assert len(thin) == 100
+    assert thin[0] == [20, 1.0] and thin[49] == [1490, 148.0]  # steps 0-20 (values 0, 1, 2); 147-149
+    assert thin[50] == [1510, 150.5] and thin[-1] == [2490, 248.5]  # values 150, 151; 248, 249
+    assert run.thinned(series[:7]) == [[10 * i, float(i)] for i in range(7)]  # short series: as they are
 
 
 def test_provenance_calls_a_tree_dirty_for_code_changes_and_not_for_its_own_reports(tmp_path, monkeypatch):
