@@ -162,11 +162,9 @@ LEARNING_TAGS = ("losses/", "charts/xi_", "charts/clip_fraction", "charts/featur
 
 def thinned(series: list, points: int = 100) -> list:
     """At most `points` (step, value) pairs: the means over consecutive, nearly equal chunks of the series,
-    each at its chunk's last step."""
-    if len(series) <= points:
-        return [list(pair) for pair in series]
-    return [[series[c[-1]][0], float(np.mean([series[i][1] for i in c]))]
-            for c in np.array_split(np.arange(len(series)), points)]
+    each at its chunk's last step, to 6 significant digits."""
+    chunks = np.array_split(np.arange(len(series)), min(points, len(series))) if series else []
+    return [[series[c[-1]][0], float(f"{np.mean([series[i][1] for i in c]):.6g}")] for c in chunks]
 
 
 def summarise(run_dir: Path) -> dict:

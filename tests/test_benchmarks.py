@@ -244,6 +244,7 @@ def test_a_record_thins_a_long_series_to_chunk_means_at_each_chunks_last_step():
     assert thin[0] == [20, 1.0] and thin[49] == [1490, 148.0]  # steps 0-20 (values 0, 1, 2); 147-149
     assert thin[50] == [1510, 150.5] and thin[-1] == [2490, 248.5]  # values 150, 151; 248, 249
     assert run.thinned(series[:7]) == [[10 * i, float(i)] for i in range(7)]  # short series: as they are
+    assert run.thinned([]) == []
 
 
 def test_provenance_calls_a_tree_dirty_for_code_changes_and_not_for_its_own_reports(tmp_path, monkeypatch):
