@@ -323,8 +323,10 @@ class FrameReplay:
         back = np.arange(HISTORY - 1, -1, -1)  # oldest frame first
         index = torch.from_numpy(((slots[:, None] - back) % self.capacity).reshape(-1)).to(self.device)
         frames = self.frames.index_select(0, index).view(len(slots), HISTORY, 84, 84)
-        inside = torch.from_numpy(back[None] <= self.step_in_episode[slots][:, None]).to(self.device)
-        return frames * inside[:, :, None, None]
+        inside = back[None] <= self.step_in_episode[slots][:, None]
+        if inside.all():  # most batches: no state reaches back before its episode's start
+            return frames
+        return frames * torch.from_numpy(inside).to(self.device)[:, :, None, None]
 
     def sample(self, batch_size: int, beta: float):
         """Stratified proportional sampling (Eq. 8) over complete slots; returns states, actions,
@@ -396,13 +398,14 @@ class NoisyLinear(nn.Module):
     def forward(self, x):
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        weight = self.weight_mu + self.weight_sigma * self.eps_weight
-        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.eps_out)
+        weight = torch.addcmul(self.weight_mu, self.weight_sigma, self.eps_weight)  # mu + sigma * eps, one pass
+        return F.linear(x, weight, torch.addcmul(self.bias_mu, self.bias_sigma, self.eps_out))
 
 
 def scale(obs: torch.Tensor) -> torch.Tensor:
-    """uint8 frames to floats in [0, 1], the network's input."""
-    return obs.float().div_(255.0)
+    """uint8 frames to floats in [0, 1], the network's input, laid out channels-last (NHWC in memory; the
+    same (B, C, H, W) tensor to every op): the CNN's backward runs ~4x faster so on CPU (MaCN)."""
+    return obs.contiguous(memory_format=torch.channels_last).float().div_(255.0)
 
 
 class MaCN(nn.Module):
@@ -417,6 +420,7 @@ class MaCN(nn.Module):
         self.reward_head, self.transition_head = reward_head, transition_head
         self.features = nn.Sequential(nn.Conv2d(HISTORY, 32, 5, stride=5), nn.ReLU(), nn.Conv2d(32, 64, 5, stride=5),
                                       nn.ReLU(), nn.Flatten())
+        self.features.to(memory_format=torch.channels_last)  # oneDNN's fast kernels; the same math (see `scale`)
         h, std = args.hidden_size, args.noisy_std
         self.value = nn.Sequential(NoisyLinear(FEATURES, h, std), nn.ReLU(), NoisyLinear(h, args.num_atoms, std))
         self.advantage = nn.Sequential(NoisyLinear(FEATURES, h, std), nn.ReLU(),

@@ -295,7 +295,9 @@ def reference_forward(net, obs):
         weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.eps_out, layer.eps_in)
         return F.linear(x, weight, layer.bias_mu + layer.bias_sigma * layer.eps_out)
 
-    phi = net.features(obs.float() / 255.0)
+    conv1, conv2 = net.features[0], net.features[2]  # plain NCHW convolutions, whatever the script's layout
+    x = F.relu(F.conv2d(obs.float() / 255.0, conv1.weight.contiguous(), conv1.bias, stride=5))
+    phi = F.relu(F.conv2d(x, conv2.weight.contiguous(), conv2.bias, stride=5)).flatten(1)
     value = noisy(net.value[2], F.relu(noisy(net.value[0], phi))).view(-1, 1, net.num_atoms)
     advantage = noisy(net.advantage[2], F.relu(noisy(net.advantage[0], phi))).view(-1, net.num_actions, net.num_atoms)
     return (value + advantage - advantage.mean(1, keepdim=True)).log_softmax(-1), phi
