@@ -498,7 +498,8 @@ def losses(q_network, target_network, batch, support, td_reward: str, v_min: flo
         next_probs = target_log_probs[rows, next_actions].exp()
         g = r_hat if td_reward == "model" else returns  # the paper keeps the real n-step return
         m = project_distribution(g, discounts, next_probs, support, v_min, v_max)
-        stats = torch.stack([(log_probs_a.exp() * support).sum(-1).mean(), next_phi.var(0).mean()])
+        spread = (next_phi - next_phi.mean(0)).square().sum(0).div(len(next_phi) - 1).mean()  # var(0): 10x slower
+        stats = torch.stack([(log_probs_a.exp() * support).sum(-1).mean(), spread])
     errors = [-(m * log_probs_a).sum(-1)]
     if r_hat is not None:
         if reward_error == "sample":
