@@ -404,7 +404,7 @@ class NoisyLinear(nn.Module):
 
 def scale(obs: torch.Tensor) -> torch.Tensor:
     """uint8 frames to floats in [0, 1], the network's input, laid out channels-last (NHWC in memory; the
-    same (B, C, H, W) tensor to every op): the CNN's backward runs ~4x faster so on CPU (MaCN)."""
+    same (B, C, H, W) tensor to every op): on CPU the first conv's backward runs ~5x faster so (MaCN)."""
     return obs.contiguous(memory_format=torch.channels_last).float().div_(255.0)
 
 
