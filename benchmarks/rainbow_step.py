@@ -6,6 +6,7 @@ paper's sizes (batch 32, n = 20, 18 actions) on a frame replay holding 50k rando
 
   python benchmarks/rainbow_step.py
   python benchmarks/rainbow_step.py --model-hidden-size 256
+  python benchmarks/rainbow_step.py --phases    (also where the time of a step goes)
 
 --baseline DIR also times the maper_rainbow.py of another checkout (e.g. `git worktree add /tmp/base
 572e0f3`), interleaved with this one, mode by mode, and reports this step's time over the baseline's.
@@ -59,24 +60,36 @@ def make_agent(m, replay: str, heads: str, stored: int, extra: dict):
                 optimizer=optimizer, support=torch.linspace(args.v_min, args.v_max, args.num_atoms), bounds=bounds)
 
 
-def gradient_step(a: dict):
+PHASES = ["noise", "sample", "losses", "backward", "clip", "adam", "priorities"]
+
+
+def gradient_step(a: dict, clock=None):
+    """One step; with `clock` (a list) the time after each of PHASES is appended to it."""
+    tick = clock.append if clock is not None else lambda _: None
     m, args, net = a["m"], a["args"], a["net"]
     net.reset_noise()
     a["target"].reset_noise()
+    tick(time.perf_counter())
     batch = a["rb"].sample(args.batch_size, 0.5)
+    tick(time.perf_counter())
     errors, _ = m.losses(net, a["target"], batch, a["support"], args.td_reward, *a["bounds"])
     component_losses = (batch.weights * errors).mean(1)
     loss = (a["xi"] * component_losses).sum()
+    tick(time.perf_counter())
     a["optimizer"].zero_grad()
     loss.backward()
+    tick(time.perf_counter())
     torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+    tick(time.perf_counter())
     a["optimizer"].step()
+    tick(time.perf_counter())
     with torch.no_grad():
         if args.replay != "uniform":
             a["rb"].update_priorities(batch.slots, m.priorities(errors, a["xi"], args.replay))
         a["weights"].add(component_losses)
     if a["weights"].steps == args.loss_window:
         a["xi"] = torch.as_tensor(a["weights"].end_window(), dtype=torch.float32)
+    tick(time.perf_counter())
 
 
 def main():
@@ -86,6 +99,8 @@ def main():
     parser.add_argument("--stored", type=int, default=50_000)
     parser.add_argument("--model-hidden-size", type=int, default=None, help="override the script's default")
     parser.add_argument("--baseline", type=Path, default=None, help="a checkout whose maper_rainbow.py to time alongside")
+    parser.add_argument("--phases", action="store_true",
+                        help="also time each phase of the step (noise, sample, losses, ...) in this checkout's modes")
     args = parser.parse_args()
     extra = {} if args.model_hidden_size is None else dict(model_hidden_size=args.model_hidden_size)
     scripts = {"": m}
@@ -94,13 +109,19 @@ def main():
     agents = {prefix + name: make_agent(module, *flags, stored=args.stored, extra=extra)
               for name, flags in MODES.items() for prefix, module in scripts.items()}
     times = {name: [] for name in agents}
+    phases = {name: [] for name in MODES}  # (steps, len(PHASES)) seconds per mode
     for round_ in range(args.rounds + 2):  # the first two rounds warm up
         for name, agent in agents.items():
+            clock = [] if args.phases and name in MODES else None
             start = time.perf_counter()
             for _ in range(args.steps):
-                gradient_step(agent)
+                if clock is not None:
+                    clock.append(time.perf_counter())
+                gradient_step(agent, clock)
             if round_ >= 2:
                 times[name].append((time.perf_counter() - start) / args.steps)
+                if clock is not None:
+                    phases[name] += np.diff(np.reshape(clock, (args.steps, len(PHASES) + 1)), axis=1).tolist()
     print(f"`python benchmarks/rainbow_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, batch 32, model head width {agents['maper']['args'].model_hidden_size})\n")
     print("| mode | ms per gradient step (median of rounds) | time / per |" + (" time / baseline |" if args.baseline else "")
@@ -111,6 +132,12 @@ def main():
         if args.baseline:
             row += f" {np.median(values) / np.median(times['baseline ' + name.removeprefix('baseline ')]):.3f} |"
         print(row)
+    if args.phases:  # the phases' clock reads add a little to the timed steps above
+        print("\n| mode | " + " | ".join(PHASES) + " | sum |\n|---|" + "---|" * (len(PHASES) + 1))
+        for name, values in phases.items():
+            medians = np.median(values, axis=0) * 1e3
+            print(f"| {name} | " + " | ".join(f"{v:.2f}" for v in medians) + f" | {medians.sum():.2f} |")
+        print("\n(ms, medians over the steps)")
 
 
 if __name__ == "__main__":

@@ -291,3 +291,13 @@ def test_variants_in_several_folders_are_compared_on_the_envs_asked_for(tmp_path
     # min-max bounds over E's runs (0, 10): maper@base's mean 9 -> 0.9; F is left out, so every mode counts
     assert "| E | maper@base | 2 | 9.0 [" in text and "| 0.900 |" in text and "| F |" not in text
     assert "P(maper@base > maper@variant) = 1.000" in text and (tmp_path / "variants_profile.png").exists()
+
+
+def test_the_rainbow_step_benchmark_clocks_each_phase_once_in_order():
+    import rainbow_step
+
+    agent = rainbow_step.make_agent(rainbow_step.m, "maper", "both", stored=1_500, extra={})
+    clock = [time.perf_counter()]
+    rainbow_step.gradient_step(agent, clock)
+    assert len(clock) == len(rainbow_step.PHASES) + 1
+    assert np.all(np.diff(clock) > 0)
