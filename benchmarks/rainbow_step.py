@@ -64,8 +64,9 @@ PHASES = ["noise", "sample", "losses", "backward", "clip", "adam", "priorities"]
 
 
 def gradient_step(a: dict, clock=None):
-    """One step; with `clock` (a list) the time after each of PHASES is appended to it."""
+    """One step; with `clock` (a list) its start time and the time after each of PHASES are appended to it."""
     tick = clock.append if clock is not None else lambda _: None
+    tick(time.perf_counter())
     m, args, net = a["m"], a["args"], a["net"]
     net.reset_noise()
     a["target"].reset_noise()
@@ -115,8 +116,6 @@ def main():
             clock = [] if args.phases and name in MODES else None
             start = time.perf_counter()
             for _ in range(args.steps):
-                if clock is not None:
-                    clock.append(time.perf_counter())
                 gradient_step(agent, clock)
             if round_ >= 2:
                 times[name].append((time.perf_counter() - start) / args.steps)

@@ -297,7 +297,7 @@ def test_the_rainbow_step_benchmark_clocks_each_phase_once_in_order():
     import rainbow_step
 
     agent = rainbow_step.make_agent(rainbow_step.m, "maper", "both", stored=1_500, extra={})
-    clock = [time.perf_counter()]
+    clock = []
     rainbow_step.gradient_step(agent, clock)
     assert len(clock) == len(rainbow_step.PHASES) + 1
     assert np.all(np.diff(clock) > 0)
