@@ -92,6 +92,11 @@ def load(path, script: str, args: dict) -> dict:
     if state.get("format") != FORMAT:
         raise CheckpointError(f"{path} has checkpoint format {state.get('format')}; this {script} reads format {FORMAT}")
     saved = state["args"]
+    newer = sorted(k for k in set(args) - set(saved) if k not in RUN_CONTROL)
+    if newer:  # its run may have done what the flag's default does now, or not: refused rather than guessed
+        listed = ", ".join(f"--{k.replace('_', '-')}" for k in newer[:6])
+        raise CheckpointError(f"{path} was made by an older {script}, before {listed} existed; resume it with the "
+                              "code that made it")
     differ = sorted(k for k in set(args) | set(saved) if k not in RUN_CONTROL and args.get(k) != saved.get(k))
     if differ:
         listed = ", ".join(f"--{k.replace('_', '-')} {saved.get(k)!r} (now {args.get(k)!r})" for k in differ[:6])

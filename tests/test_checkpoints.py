@@ -133,13 +133,16 @@ def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
     other = "maper_rainbow.py" if script != "maper_rainbow.py" else "maper_sac.py"
     other_script = tmp_path / "other.pt"
     torch.save(dict(state, script=other), other_script)
+    older = tmp_path / "older.pt"  # made before --learning-rate was a flag
+    torch.save(dict(state, args={k: v for k, v in state["args"].items() if k != "learning_rate"}), older)
     other_shapes = tmp_path / "shapes.pt"
     torch.save(dict(state, **{network: {k: v[:1] for k, v in state[network].items()}}), other_shapes)
     env_id = flags[flags.index("--env-id") + 1]
     cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], f"is a checkpoint of {other}"),
              (other_shapes, [], f"checkpoint's {network} does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
              (good, ["--env-id", other_env], f"--env-id {env_id!r} (now {other_env!r})"),
-             (good, ["--learning-rate", "0.01"], "--learning-rate"), (good, ["--run-name", "x"], "continues run 'c'")]
+             (good, ["--learning-rate", "0.01"], "--learning-rate"), (good, ["--run-name", "x"], "continues run 'c'"),
+             (older, [], "before --learning-rate existed")]
     for i, (path, more, message) in enumerate(cases):
         cwd = tmp_path / f"case{i}"
         cwd.mkdir()
