@@ -6,8 +6,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # `import common`, `import maper_sac` from the repo root
 
 # Under pytest-xdist (`-n auto`, the README's command) the workers share the machine's cores: each gets its
-# share of torch threads, as do the scripts it starts (they inherit the variable), or the workers' OpenMP
-# threads outnumber the cores and spin against each other.
+# share of torch threads, as do the scripts it starts (they inherit the variable; benchmarks/run.py sets its
+# runs' own), or the workers' OpenMP threads outnumber the cores and spin against each other.
 if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
     threads = str(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = threads
