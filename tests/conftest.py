@@ -9,8 +9,8 @@ sys.path.insert(0, str(ROOT))  # `import common`, `import maper_sac` from the re
 # share of torch threads, as do the scripts it starts (they inherit the variable; benchmarks/run.py sets its
 # runs' own), or the workers' OpenMP threads outnumber the cores and spin against each other.
 if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
-    threads = str(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
-    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = threads
+    threads = max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
     import torch
 
-    torch.set_num_threads(int(threads))
+    torch.set_num_threads(threads)
