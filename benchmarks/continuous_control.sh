@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The continuous-control sweep (docs/results.md, "Continuous control"): TD3 on HopperBulletEnv-v0 and
+# HalfCheetahBulletEnv-v0, SAC on HopperBulletEnv-v0; replay modes uniform, per, maper; seeds 1-5;
+# 150,000 env steps each, the paper's settings otherwise; a checkpoint with the replay every 25,000 steps.
+# Seed-major: seed 1 of every mode and cell first, then seed 2, ...; within a seed, each mode in all three
+# cells before the next mode. benchmarks/run.py skips a run whose record (same command) exists, so the
+# same command picks a stopped sweep up where it stopped. One run at a time, one thread: the other core
+# stays free. Usage: benchmarks/continuous_control.sh [seeds...]   (default: 1 2 3 4 5)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PYTHON=${PYTHON:-python}
+OUT=${OUT:-benchmarks/results/cc150k}
+SEEDS=("${@:-1 2 3 4 5}")
+CELLS=("maper_td3.py HopperBulletEnv-v0 td3_hopper"
+       "maper_td3.py HalfCheetahBulletEnv-v0 td3_halfcheetah"
+       "maper_sac.py HopperBulletEnv-v0 sac_hopper")
+for seed in ${SEEDS[*]}; do
+  for mode in uniform per maper; do
+    for cell in "${CELLS[@]}"; do
+      read -r script env_id folder <<<"$cell"
+      "$PYTHON" benchmarks/run.py --script "$script" --env-ids "$env_id" --modes "$mode" --seeds "$seed" \
+        --total-timesteps 150000 --workers 1 --cpus-per-run 1 --out "$OUT/$folder" \
+        --extra="--checkpoint-frequency 25000 --save-buffer"
+    done
+  done
+done
