@@ -711,16 +711,20 @@ if __name__ == "__main__":
             learning_starts = start_step + args.learning_starts
     alpha = log_alpha.exp().detach()  # a tensor, so that reading it never waits for the device
 
-    def save_checkpoint(global_step: int):
+    # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
+    beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
+
+    def save_checkpoint(global_step: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after env step `global_step` (README: Checkpoints)."""
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_mbpo.py", args=asdict(args), run_name=run_name, global_step=global_step,
                              last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
                              epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
                              log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
-                             rng=checkpoint.rng_states(**generators()), rollout_gen=rollout_gen.get_state(),
+                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(**generators()),
+                             rollout_gen=rollout_gen.get_state(),
                              real_pool=rb.state_dict() if args.save_buffer else None,
-                             model_pool=pool.state_dict() if args.save_buffer else None), checkpoint_path)
+                             model_pool=pool.state_dict() if args.save_buffer else None), path)
 
     if args.track:
         import wandb
@@ -732,9 +736,10 @@ if __name__ == "__main__":
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
     start_time, learning_start_time, learning_start_step = time.time(), None, 0
-    obs, _ = env.reset(seed=None if resumed else args.seed)
-    if resumed:  # a fresh episode (README: Checkpoints), then every random state as saved
-        checkpoint.set_rng_states(resumed["rng"], **generators())
+    if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
+        obs, _ = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # README: Checkpoints
+    else:
+        obs, _ = env.reset(seed=args.seed)
     progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
     global_step = start_step
     with checkpoint.StopSignals() as stop:
@@ -785,7 +790,7 @@ if __name__ == "__main__":
 
                 if learning:
                     t0 = time.time()
-                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
                     for _ in range(args.updates_per_step):
                         batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
                         w = batch.weights
@@ -876,11 +881,10 @@ if __name__ == "__main__":
             if checkpointing:
                 save_checkpoint(global_step)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
-        except (Exception, KeyboardInterrupt) as e:  # the state as it is, for a look or a --resume
-            if checkpointing:
-                save_checkpoint(global_step - 1)
-            where = f"maper_mbpo.py: stopped at step {global_step}" + (
-                f", checkpoint in {checkpoint_path}" if checkpointing else "")
+        except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
+            if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
+                save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
+            where = checkpoint.where_stopped("maper_mbpo.py", global_step, checkpoint_path if checkpointing else None)
             if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)

@@ -641,14 +641,17 @@ if __name__ == "__main__":
         if resumed["replay"] is None:  # an empty replay: collect as many steps as at the start, with the policy
             learning_starts = start_step + args.learning_starts
 
-    def save_checkpoint(global_step: int):
+    # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
+    beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
+
+    def save_checkpoint(global_step: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after agent step `global_step` (README: Checkpoints)."""
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
                              global_step=global_step, updates=updates, train_seconds=train_seconds,
                              last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
                              window_stats=window_stats.cpu(), rng=checkpoint.rng_states(**generators()),
-                             replay=rb.state_dict() if args.save_buffer else None), checkpoint_path)
+                             beta_horizon=beta_horizon, replay=rb.state_dict() if args.save_buffer else None), path)
 
     if args.track:
         import wandb
@@ -660,9 +663,10 @@ if __name__ == "__main__":
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
     start_time, learning_start_time, learning_start_step = time.time(), None, 0
-    frame, info = env.reset(seed=None if resumed else args.seed)
-    if resumed:  # a fresh episode (README: Checkpoints), then every random state as saved
-        checkpoint.set_rng_states(resumed["rng"], **generators())
+    if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
+        frame, info = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # README: Checkpoints
+    else:
+        frame, info = env.reset(seed=args.seed)
     lives = info.get("lives", 0)
     stack = np.zeros((HISTORY, 84, 84), np.uint8)  # zeros before the episode's first frame, as in the replay
     stack[-1] = frame
@@ -696,7 +700,7 @@ if __name__ == "__main__":
                     if learning_start_time is None:
                         learning_start_time, learning_start_step = time.time(), global_step - 1
                     t0 = time.time()
-                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
                     q_network.reset_noise()  # new noise for acting and learning, every replay period
                     target_network.reset_noise()
                     batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
@@ -770,11 +774,11 @@ if __name__ == "__main__":
             if checkpointing:
                 save_checkpoint(global_step)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
-        except (Exception, KeyboardInterrupt) as e:  # the state as it is, for a look or a --resume
-            if checkpointing:
-                save_checkpoint(global_step - 1)
-            where = f"maper_rainbow.py: stopped at step {global_step}" + (
-                f", checkpoint in {checkpoint_path}" if checkpointing else "")
+        except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
+            if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
+                save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
+            where = checkpoint.where_stopped("maper_rainbow.py", global_step,
+                                             checkpoint_path if checkpointing else None)
             if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)

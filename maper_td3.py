@@ -465,7 +465,10 @@ if __name__ == "__main__":
         if resumed["buffer"] is None:  # an empty buffer: collect as many transitions as at the start, with the policy
             learning_starts = start_iteration * args.num_envs + args.learning_starts
 
-    def save_checkpoint(iteration: int):
+    # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
+    beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
+
+    def save_checkpoint(iteration: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after `iteration` (README: Checkpoints)."""
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_td3.py", args=asdict(args), run_name=run_name, iteration=iteration,
@@ -473,9 +476,10 @@ if __name__ == "__main__":
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
                              actor_loss=actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
-                             rng=checkpoint.rng_states(**generators()), buffer=rb.state_dict() if args.save_buffer else None,
+                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(**generators()),
+                             buffer=rb.state_dict() if args.save_buffer else None,
                              fast_buffer=fast_rb.state_dict() if args.save_buffer and args.replay == "lfiw" else None),
-                        checkpoint_path)
+                        path)
 
     if args.track:
         import wandb
@@ -487,9 +491,10 @@ if __name__ == "__main__":
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
     start_time, learning_start_time, learning_start_step = time.time(), None, 0
-    obs, _ = envs.reset(seed=None if resumed else args.seed)
-    if resumed:  # a fresh episode (README: Checkpoints), then every random state as saved
-        checkpoint.set_rng_states(resumed["rng"], **generators())
+    if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
+        obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], generators)  # README: Checkpoints
+    else:
+        obs, _ = envs.reset(seed=args.seed)
     global_step, iteration = start_iteration * args.num_envs, start_iteration
     progress = tqdm(total=iterations * args.num_envs, initial=global_step, unit="step", mininterval=2.0, disable=None)
     with checkpoint.StopSignals() as stop:
@@ -522,7 +527,7 @@ if __name__ == "__main__":
                     if learning_start_time is None:
                         learning_start_time, learning_start_step = time.time(), global_step
                     burst_start = time.time()
-                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / args.total_timesteps)
+                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
                     for _ in range(args.gradient_steps):
                         batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                         w = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
@@ -608,10 +613,10 @@ if __name__ == "__main__":
             if checkpointing:
                 save_checkpoint(iteration)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
-        except (Exception, KeyboardInterrupt) as e:  # the state as it is, for a look or a --resume
-            if checkpointing:
-                save_checkpoint(iteration - 1)
-            where = f"maper_td3.py: stopped at step {global_step}" + (f", checkpoint in {checkpoint_path}" if checkpointing else "")
+        except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
+            if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
+                save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path))
+            where = checkpoint.where_stopped("maper_td3.py", global_step, checkpoint_path if checkpointing else None)
             if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)

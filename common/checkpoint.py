@@ -1,9 +1,15 @@
 """Checkpoints that resume a run: everything a training loop needs to go on, in one file.
 
 A checkpoint is a dict of tensors and plain Python values (no pickled objects), written to a temporary
-file and then renamed over the old one, so a crash while writing leaves the previous checkpoint whole;
-it loads with `torch.load(path, weights_only=True)`. Each script decides what goes in; this module
-holds the parts they share: random states, the atomic write, and the checks made before a resume.
+file, flushed to disk and then renamed over the old one, so a crash while writing leaves the previous
+checkpoint whole; it loads with `torch.load(path, weights_only=True)`. Each script decides what goes in;
+this module holds the parts they share: random states, the atomic write, the checks made before a
+resume, the fresh episode a resume starts, and the stop signals.
+
+Two files per run folder: `{script}.pt`, the last good state (periodic, final, or on a stop signal, each at
+the end of a whole iteration), which `--resume` and benchmarks/run.py's retries go on from; and
+`{script}.error.pt`, the state at an error (possibly half-updated: NaN weights, the failing step's
+transition in the buffer), kept apart for inspection so that it never replaces the good one.
 """
 
 import os
@@ -15,7 +21,9 @@ import numpy as np
 import torch
 
 FORMAT = 1  # bump when the layout changes; older checkpoints are then refused
-RUN_CONTROL = {  # flags that may differ between a run and its resume: they do not change the algorithm
+RUN_CONTROL = {  # flags that may differ between a run and its resume: they do not change the algorithm.
+    # total_timesteps shortens or extends a run; β's schedule, which depends on it, stays on the horizon of the
+    # run that made the checkpoint (`beta_horizon`)
     "total_timesteps", "epochs", "eval_frequency", "eval_episodes", "eval_max_steps", "checkpoint_frequency",
     "save_buffer", "save_model", "resume", "track", "wandb_project_name", "wandb_entity", "capture_video", "cuda",
     "run_name",
@@ -67,13 +75,48 @@ def set_rng_states(state: dict, **generators: np.random.Generator | torch.Genera
         _set_state(g, state["generators"][name])
 
 
+def error_path(path) -> str:
+    """Where the state at an error goes, beside the checkpoint `path` and never over it: {script}.error.pt."""
+    path = Path(path)
+    return str(path.with_name(path.stem + ".error" + path.suffix))
+
+
 def save(state: dict, path) -> None:
-    """Write `state` to `path` atomically: to path.tmp first, then renamed over path."""
+    """Write `state` to `path` atomically: to path.tmp first, synced to disk, then renamed over path (and the
+    rename synced), so that a crash or power loss leaves either the old checkpoint or the new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(dict(state, format=FORMAT), tmp)
+    with open(tmp, "wb") as f:
+        torch.save(dict(state, format=FORMAT), f)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
+
+
+def saved_step(path):
+    """The `global_step` of the checkpoint at `path`, read without loading its tensors (memory-mapped), or
+    None when there is no readable checkpoint there."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("global_step")
+    except Exception:
+        return None
+
+
+def reset_as_saved(reset, state: dict, generators) -> tuple:
+    """Start a resumed run's fresh episode reproducibly: restore the saved random states, call `reset()` (its
+    start state and any noise then come from the restored generators, not from OS entropy), and restore the
+    states again, so the run goes on from exactly the saved random states. `generators` is a function that
+    returns the named generators (an env's or a space's generator is replaced when it is seeded)."""
+    set_rng_states(state, **generators())
+    result = reset()
+    set_rng_states(state, **generators())
+    return result
 
 
 def load(path, script: str, args: dict) -> dict:
@@ -113,21 +156,28 @@ def load_into(module_or_optimizer, state_dict, what: str) -> None:
 
 
 class StopSignals:
-    """While active, SIGTERM and SIGINT (a pre-emption, Ctrl-C) only set `received` to the signal's
-    name: the training loop finishes its iteration, checkpoints and exits. A second signal stops at once."""
+    """While active, SIGTERM, SIGINT and SIGUSR2 (a pre-emption, Ctrl-C, a cluster's warning that the job's time
+    is up: Slurm's --signal, submitit's default) only set `received` to the signal's name: the training loop
+    finishes its iteration, checkpoints and exits with 128 + the signal's number. A second Ctrl-C (SIGINT)
+    stops at once; a repeated SIGTERM or SIGUSR2 changes nothing (a cluster may send both, or send one to the
+    job and to each of its processes; it kills with SIGKILL when its grace period ends)."""
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGUSR2)
 
     def __init__(self):
         self.received = None
         self._previous = {}
 
     def _handle(self, signum, frame):
-        if self.received is not None:  # asked twice: stop now
-            signal.signal(signum, signal.SIG_DFL)
-            os.kill(os.getpid(), signum)
+        if self.received is not None:
+            if signum == signal.SIGINT:  # Ctrl-C twice: stop now
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
+            return
         self.received = signal.Signals(signum).name
 
     def __enter__(self):
-        for s in (signal.SIGTERM, signal.SIGINT):
+        for s in self.SIGNALS:
             self._previous[s] = signal.signal(s, self._handle)
         return self
 
@@ -139,3 +189,13 @@ class StopSignals:
     @property
     def exit_code(self) -> int:
         return 128 + signal.Signals[self.received].value
+
+
+def where_stopped(script: str, step: int, path) -> str:
+    """The line a run that stopped on an error prints: the step, and (with checkpoints on, `path` given) which
+    file holds the state at the error and which the last good state."""
+    where = f"{script}: stopped at step {step}"
+    if path is None:
+        return where
+    good = f"the last good checkpoint in {path}" if os.path.exists(path) else "no good checkpoint before it"
+    return f"{where}; the state at the error in {error_path(path)}, {good}"

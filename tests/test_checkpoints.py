@@ -98,6 +98,22 @@ def test_a_resumed_run_logs_what_the_uninterrupted_run_logged(tmp_path, monkeypa
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
+def test_a_resume_with_another_budget_keeps_the_importance_weight_schedule(tmp_path, monkeypatch, script):
+    # β rises from 0.4 to 1 over the 600 steps the run was started with, also after a resume that ends it at 500
+    (tmp_path / "a").mkdir()
+    keep_checkpoints(monkeypatch, tmp_path)
+    run_in_process(script, tmp_path / "a", *FLAGS, "--checkpoint-frequency", "400")
+    monkeypatch.undo()
+    (tmp_path / "b").mkdir()
+    run_in_process(script, tmp_path / "b", *FLAGS, "--total-timesteps", "500", "--save-model", "--resume", str(tmp_path / "at400.pt"))
+    whole = scalars(tmp_path / "a" / "runs" / "r", with_steps=True)["charts/beta"]
+    resumed = scalars(tmp_path / "b" / "runs" / "r", with_steps=True)["charts/beta"]
+    assert resumed and resumed == [(step, beta) for step, beta in whole if 400 < step <= 500]
+    assert resumed[-1] == (500, pytest.approx(0.4 + 0.6 * 500 / 600))  # not 1.0, as on a 500-step horizon
+    assert torch.load(tmp_path / "b" / "runs" / "r" / f"{script[:-3]}.pt", weights_only=True)["beta_horizon"] == 600
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
 def test_resuming_restores_the_saved_state_exactly(tmp_path, monkeypatch, script):
     (tmp_path / "a").mkdir()
     keep_checkpoints(monkeypatch, tmp_path)
@@ -150,6 +166,30 @@ def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
             run_in_process(script, cwd, *flags, "--resume", str(path), *more)
         assert message in str(refused.value.code), (message, refused.value.code)
         assert not (cwd / "runs").exists()  # nothing was started or written
+
+
+# per script: where SHORT's run is checkpointed mid-episode (after learning started) and resumed from
+RESUME_AT = {"maper_sac.py": 260, "maper_td3.py": 260, "maper_rainbow.py": 105, "maper_mbpo.py": 150}
+
+
+@pytest.mark.parametrize("script", SHORT)
+def test_resuming_the_same_checkpoint_twice_gives_the_same_run(tmp_path, monkeypatch, script):
+    """The fresh episode a resume starts draws its start state (and the observation noise) from the saved random
+    states, not from OS entropy: two resumes of one checkpoint are the same run, bit for bit, on CPU."""
+    flags = [*SHORT[script][0], "--run-name", "c", "--save-buffer", "--checkpoint-frequency", str(RESUME_AT[script])]
+    if script in SCRIPTS:  # a random start (Pendulum-v1) and NoisyTransitions' noise
+        flags += ["--env-noise-std", "0.1"]
+    (tmp_path / "a").mkdir()
+    keep_checkpoints(monkeypatch, tmp_path)
+    run_in_process(script, tmp_path / "a", *flags)
+    monkeypatch.undo()
+    finals = []
+    for folder in ("b", "c"):
+        (tmp_path / folder).mkdir()
+        run_in_process(script, tmp_path / folder, *flags, "--resume", str(tmp_path / f"at{RESUME_AT[script]}.pt"))
+        finals.append(torch.load(tmp_path / folder / "runs" / "c" / f"{script[:-3]}.pt", weights_only=True))
+    assert finals[0]["global_step"] > RESUME_AT[script]
+    assert_same_state(*finals, skip=("train_seconds", "/seconds/"))
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -260,8 +300,7 @@ def test_a_resumed_mbpo_run_logs_what_the_uninterrupted_run_logged(tmp_path, mon
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_a_refused_priority_stops_the_run_in_one_line_with_a_checkpoint_and_the_log_closed(tmp_path, monkeypatch,
-                                                                                           script):
+def test_a_refused_priority_stops_the_run_in_one_line_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch, script):
     class DivergingBuffer(common.ReplayBuffer):  # the critic "diverges" at the 30th gradient step
         calls = 0
 
@@ -274,11 +313,14 @@ def test_a_refused_priority_stops_the_run_in_one_line_with_a_checkpoint_and_the_
         run_in_process(script, tmp_path, *SMOKE, "--replay", "per", "--model-heads", "none", "--eval-episodes", "0",
                        "--run-name", "d", "--checkpoint-frequency", "100")
     message = str(stopped.value.code)  # printed as the one line on stderr, exit status 1
-    assert message.startswith(f"{script}: stopped at step 300, checkpoint in runs/d/{script[:-3]}.pt: refusing to "
-                              "store 32 invalid priorities"), message
+    stem = script[:-3]
+    assert message.startswith(f"{script}: stopped at step 300; the state at the error in runs/d/{stem}.error.pt, the "
+                              f"last good checkpoint in runs/d/{stem}.pt: refusing to store 32 invalid priorities"), message
     assert "\n" not in message
-    saved = torch.load(tmp_path / "runs" / "d" / f"{script[:-3]}.pt", weights_only=True)
-    assert saved["global_step"] == 299  # the last finished step; the networks as they were at the error
+    at_error = torch.load(tmp_path / "runs" / "d" / f"{stem}.error.pt", weights_only=True)
+    assert at_error["global_step"] == 299  # the last finished step; the networks as they were at the error
+    good = torch.load(tmp_path / "runs" / "d" / f"{stem}.pt", weights_only=True)
+    assert good["global_step"] == 200  # the periodic checkpoint before the error, not replaced by it
     assert len(scalars(tmp_path / "runs" / "d")["losses/qf_loss"]) == 2  # the burst at 250 (two windows of 10)
 
 
