@@ -3,8 +3,16 @@ Importance Weights"), the paper's third sampler (Fig. 2, Fig. 4(a), Table C.3).
 
 Every transition goes into the main ("slow") buffer and into a small "fast" buffer of the most recent
 ones; both are sampled uniformly. A network on (s, a) learns to tell fast samples from slow ones, and
-its density ratio w(s, a) ~ d_fast / d_slow weights the critic's squared TD errors on the slow batch:
+its density ratio w(s, a) ~ d_fast / d_slow weights the slow batch's per-sample critic errors:
 w~ = w^(1/T) / mean_batch(w^(1/T)), detached, with temperature T (Table B.1: 5).
+
+What is weighted (this is the one place that says it; maper_sac.py and maper_td3.py do it): every
+component of the critic's Eq. (5) loss, the squared TD error and, with MaCN's heads (`--model-heads`,
+"MaCN with LfIW" of Fig. 4(a)), the squared reward and transition errors too, exactly where PER's
+importance weights go. Sinha et al. weight the Bellman error, the only critic loss they have; MaCN's
+model heads share the critic's trunk, so weighting only the TD part would train that trunk on two
+different distributions at once, the reweighted one (near the current policy's) and the buffer's. The
+actor and SAC's temperature are not weighted (as in the TD3 authors' LfIW code).
 
 The estimator is trained as a binary classifier (slow = 0, fast = 1, equal batch sizes) with the
 logistic loss, the objective of the code attributed to the LfIW paper's first author, rather than the

@@ -33,9 +33,11 @@ class Curiosity(nn.Module):
     """CE: features phi, an inverse model predicting a_t from (phi(s_t), phi(s_t+1)) and a forward model
     predicting phi(s_t+1) from (phi(s_t), a_t), both (256, 256). Loss (Pathak et al.'s form):
     (1 - beta) L_inverse + beta L_forward, beta = 0.2, L_inverse the squared error of the (continuous)
-    action, L_forward = 1/2 ||phi_hat(s') - phi(s')||^2 with phi(s') detached (phi learns from the
-    inverse model, so the forward loss cannot shrink the features to nothing). Intrinsic reward
-    r_i = eta / 2 ||phi_hat(s') - phi(s')||^2."""
+    action, L_forward = 1/2 ||phi_hat(s') - phi(s')||^2 with the target phi(s') detached. phi learns from
+    both losses: from the inverse model through phi(s_t) and phi(s_t+1), and from the forward model
+    through its input phi(s_t); only the forward loss's target is held fixed, so that it cannot pull
+    phi(s_t+1) towards the prediction (the inverse loss keeps the features informative of the action).
+    Intrinsic reward r_i = eta / 2 ||phi_hat(s') - phi(s')||^2."""
 
     def __init__(self, obs_dim: int, action_dim: int, beta: float = 0.2, eta: float = 0.01):
         super().__init__()
