@@ -3,13 +3,10 @@
 Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
 each run's TensorBoard scalars, and writes to --out:
   runs/{run}/run.json  the run's provenance: exact command, git commit and dirty flag, versions of python,
-                torch, gymnasium and the env packages, host, CPU count, device, start and end, exit code
+                torch, gymnasium and the env packages, host, CPU count and device of the machine the run ran
+                on (measured there, on a cluster too), start and end, exit code, status, attempts
   records/{run}.json  written the moment a run ends: the same provenance, wall-clock time, and what the
-                tables need (evaluations, training returns, speeds); small, meant
-                to be committed. A run with a record of exit code 0 is skipped when the same command is
-                issued again, so a sweep can span several sessions; a run that died is resumed from the
-                checkpoint it left in runs/ (when --extra asks for checkpoints: --checkpoint-frequency N,
-                with --save-buffer to go on exactly), else started afresh.
+                tables need (evaluations, training returns, speeds); small, meant to be committed
   results.csv   one row per run: final evaluation return, env steps and gradient steps per second
                 after learning starts, wall-clock seconds (and
                 the first step at which the evaluation return reached --threshold)
@@ -17,10 +14,26 @@ each run's TensorBoard scalars, and writes to --out:
   curves.png    eval/episodic_return against env steps, mean over seeds with its 95% bootstrap interval
 The three results files are rewritten each time a run ends.
 
+Issued again, the same command skips every run that has a record of exit code 0 and resumes a run that
+died from the checkpoint it left in runs/ (when --extra asks for checkpoints: --checkpoint-frequency N,
+with --save-buffer to go on exactly), else starts it afresh; so a sweep can span several sessions. A record
+counts only for the command that made it: a run whose record (or folder) was made with other flags, another
+script or another budget is refused at start-up with the differences named (--rerun-changed runs it again
+with today's flags instead). Only flags that cannot change a result are not compared (SAFE_TO_CHANGE).
+
+Failures and signals. A run that fails (a non-zero exit, a cluster job that timed out, was pre-empted or
+lost its node) is tried again --retries times, from its last good checkpoint ({script}.pt; the state at an
+error is kept apart in {script}.error.pt), and then recorded as failed; the sweep goes on and always ends
+with its report. SIGTERM, SIGINT (Ctrl-C) or SIGHUP to this driver reaches every run in flight as one
+SIGTERM: each writes its checkpoint and stops; they are recorded as interrupted (not retried), the report is
+written, and the driver exits with 128 + the signal's number. A lock in --out refuses a second driver on the
+same folder, and a lock per run refuses to touch a run that a process left by a killed driver still writes.
+
 Runs are queued seed by seed with the modes innermost, so with --workers 1 the variants are
 interleaved in time, as speed comparisons need. `launch` is the only function that starts a run:
 here (--backend local), as Ray tasks (--backend ray) or as Slurm jobs through submitit (--backend slurm);
---workers is then the number of runs in flight at once.
+--workers is then the number of runs in flight at once. On Slurm, --signal-delay seconds before a job's
+time limit the job gets the cluster's warning, which its run receives as SIGTERM, so that it checkpoints.
 
 Example (the learning check of docs/results.md):
   python benchmarks/run.py --script maper_sac.py --env-ids Pendulum-v1 --modes uniform per maper \
@@ -30,11 +43,13 @@ Example (the learning check of docs/results.md):
 
 import argparse
 import csv
+import fcntl
 import json
 import os
 import platform
 import shlex
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -49,6 +64,8 @@ from aggregate import curve_interval
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from common.checkpoint import saved_step  # noqa: E402
 
 # a replay mode is a set of flags; the original algorithm with each sampler, MaCN alone, MaCN + PER, MaPER
 MODES = {
@@ -73,11 +90,73 @@ MODES = {
 }
 
 
-def run_subprocess(command: list, cwd: str, log: str, threads: int) -> int:
-    """Run one training run to completion with `threads` CPU threads; stdout and stderr go to `log`."""
+# the flags of a run that a record is not matched on: they change how a run is kept and watched, never what
+# it computes (the scripts' RUN_CONTROL less the budget and the evaluation, which change the tables)
+SAFE_TO_CHANGE = {"--checkpoint-frequency", "--save-buffer", "--no-save-buffer", "--save-model", "--no-save-model",
+                  "--resume", "--track", "--no-track", "--wandb-project-name", "--wandb-entity", "--capture-video",
+                  "--no-capture-video"}
+# what a run is asked to stop by: Ctrl-C, a pre-emption, a hang-up, and the cluster's warning before a time limit
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR2)
+INTERRUPTED = {128 + signal.SIGINT, 128 + signal.SIGTERM}  # the exit codes of a run that stopped on a signal
+
+
+def flags_of(command) -> dict:
+    """What a record is matched on: the script's name and {flag: [values]} of a run's command (a list, or the
+    string a record keeps), without the Python that ran it, the script's folder, or SAFE_TO_CHANGE."""
+    tokens = shlex.split(command) if isinstance(command, str) else [str(t) for t in command]
+    start = next(i for i, t in enumerate(tokens) if t.endswith(".py"))
+    flags, key = {"script": [Path(tokens[start]).name]}, None
+    for token in tokens[start + 1:]:
+        if token.startswith("--"):
+            key, _, value = token.partition("=")
+            flags[key] = [value] if value else []
+        elif key is not None:
+            flags[key].append(token)
+    return {k: v for k, v in flags.items() if k not in SAFE_TO_CHANGE}
+
+
+def differences(saved, command) -> list:
+    """The flags in which `saved` (a record's command) differs from `command`, e.g. "--total-timesteps 1000 (now
+    2000)"; empty when they are the same run."""
+    a, b = flags_of(saved), flags_of(command)
+    shown = lambda k, v: f"{k} absent" if v is None else " ".join(v) if k == "script" else " ".join([k, *v])  # noqa: E731
+    return [f"{shown(k, a.get(k))} (now {shown(k, b.get(k))})" for k in sorted(a.keys() | b.keys())
+            if a.get(k) != b.get(k)]
+
+
+def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dict = None, lock_fd: int = None) -> dict:
+    """Run one training run to completion with `threads` CPU threads (stdout and stderr appended to `log`) and
+    return its exit code and the machine it ran on. This is also what a Ray task or a Slurm job runs: there, a
+    stop signal to the job (SIGTERM, SIGINT, SIGHUP, or SIGUSR2, the warning Slurm and submitit send before the
+    time limit) or Ray's cancel reaches the run as SIGTERM, and the run checkpoints and exits before it is
+    killed. Here, `running` holds the process while it runs, for the driver's own signal handler; `lock_fd`,
+    the run's lock, is held by the run too, so that it stays locked while the run lives, driver or not."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    with open(log, "w") as f:
-        return subprocess.run(command, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT).returncode
+    with open(log, "a") as f:
+        process = subprocess.Popen(command, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT,
+                                   pass_fds=() if lock_fd is None else (lock_fd,))
+
+    def stop(*_):
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+
+    if running is not None:
+        running[process.pid] = process
+    job = threading.current_thread() is threading.main_thread()  # a job's or task's own process, not the driver's
+    previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS} if job else {}
+    try:
+        while True:
+            try:
+                code = process.wait()
+                break
+            except KeyboardInterrupt:  # Ray's cancel: stop the run, and wait for its checkpoint
+                stop()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if running is not None:
+            running.pop(process.pid, None)
+    return dict(returncode=code, where=environment())
 
 
 def threads_per_run(args) -> int:
@@ -96,29 +175,82 @@ def start_backend(args, out: Path):
             os.environ.setdefault("RAY_worker_niceness", "0")  # other work would then crawl (measured: 15x)
             ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
                      object_store_memory=100 * 2**20)
-        return ray.remote(run_subprocess)
+        # no retries by Ray itself: they would start the command again from step 0; run.py retries from the checkpoint
+        return ray.remote(max_retries=0)(run_subprocess)
     if args.backend == "slurm":
         import submitit
 
-        executor = submitit.AutoExecutor(folder=out / "slurm", cluster=args.slurm_cluster)
-        executor.update_parameters(timeout_min=args.slurm_time, cpus_per_task=threads_per_run(args),
-                                   gpus_per_node=int(args.gpus_per_run), slurm_partition=args.slurm_partition,
-                                   name="maper")
+        if args.slurm_cluster == "local":  # the same jobs as subprocesses of submitit's controller here (for tests)
+            executor = submitit.LocalExecutor(folder=out / "slurm")
+            executor.update_parameters(timeout_min=args.slurm_time, signal_delay_s=args.signal_delay,
+                                       gpus_per_node=int(args.gpus_per_run))
+        else:
+            executor = submitit.AutoExecutor(folder=out / "slurm", cluster="slurm")
+            executor.update_parameters(timeout_min=args.slurm_time, cpus_per_task=threads_per_run(args),
+                                       gpus_per_node=int(args.gpus_per_run), slurm_partition=args.slurm_partition,
+                                       slurm_signal_delay_s=args.signal_delay, name="maper")
         return executor
     return None
 
 
-def launch(backend, args, command: list, cwd: Path, log: Path, threads: int) -> int:
-    """Run one training run to completion, here or on the cluster --backend names, and return its exit code.
-    The only function that knows how a run is started; it blocks until the run has ended."""
-    if args.backend == "ray":  # a task with the run's CPUs (and GPUs) reserved
-        import ray
+def launch(backend, args, command: list, cwd: Path, log: Path, threads: int, handles: dict, name: str,
+           lock_fd: int) -> dict:
+    """Run one training run to completion, here or on the cluster --backend names, and return its exit code and
+    the machine it ran on. The only function that knows how a run is started; it blocks until the run has ended,
+    and raises when the cluster lost it (a job that timed out or was cancelled, a dead node or worker). While it
+    runs, handles[name] is what `stop_handles` needs to ask it to stop."""
+    try:
+        if args.backend == "ray":  # a task with the run's CPUs (and GPUs) reserved
+            import ray
 
-        task = backend.options(num_cpus=threads, num_gpus=args.gpus_per_run)
-        return ray.get(task.remote(command, str(cwd), str(log), threads))
-    if args.backend == "slurm":  # one Slurm job per run
-        return backend.submit(run_subprocess, command, str(cwd), str(log), threads).result()
-    return run_subprocess(command, str(cwd), str(log), threads)
+            task = backend.options(num_cpus=threads, num_gpus=args.gpus_per_run)
+            handles[name] = task.remote(command, str(cwd), str(log), threads)
+            return ray.get(handles[name])
+        if args.backend == "slurm":  # one Slurm job per run
+            handles[name] = backend.submit(run_subprocess, command, str(cwd), str(log), threads)
+            return handles[name].result()
+        handles[name] = "local"  # reached through `running`
+        return run_subprocess(command, str(cwd), str(log), threads, handles["running"], lock_fd)
+    finally:
+        handles.pop(name, None)
+
+
+def stop_handles(args, handles: dict) -> None:
+    """Ask every run in flight to checkpoint and stop: SIGTERM to each local run; to each Slurm job the same
+    signal (it reaches the run through run_subprocess); Ray's cancel to each task."""
+    for process in list(handles["running"].values()):
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+    for name, handle in list(handles.items()):
+        if name == "running" or handle == "local":
+            continue
+        try:
+            if args.backend == "ray":
+                import ray
+
+                ray.cancel(handle)
+            elif args.slurm_cluster == "local":  # submitit's local controller forwards SIGTERM to its job
+                handle._process.send_signal(signal.SIGTERM)
+            else:
+                subprocess.run(["scancel", "--signal=TERM", handle.job_id], check=False)
+        except Exception as e:  # a job that has just ended
+            print(f"run.py: could not signal {name}: {type(e).__name__}: {e}", flush=True)
+
+
+def hold_lock(path: Path, what: str):
+    """Take the lock file at `path` (open file, exclusive flock) or return None when a live process holds it;
+    the file then names that process. The lock goes with the last process that holds the open file."""
+    f = open(path, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        return None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{what}: pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
+    f.flush()
+    return f
 
 
 def read_scalars(run_dir: Path) -> dict:
@@ -207,10 +339,16 @@ def main():
     parser.add_argument("--gpus-per-run", type=float, default=0, help="Ray and Slurm: GPUs reserved per run")
     parser.add_argument("--slurm-partition", default=None)
     parser.add_argument("--slurm-time", type=int, default=24 * 60, help="Slurm: minutes per job")
+    parser.add_argument("--signal-delay", type=int, default=120,
+                        help="Slurm: seconds before a job's time limit at which its run is told to checkpoint and stop "
+                             "(the job is then retried from that checkpoint)")
     parser.add_argument("--slurm-cluster", default="slurm", choices=["slurm", "local"],
                         help="local: submitit's local executor, the same jobs as subprocesses here (for tests)")
     parser.add_argument("--retries", type=int, default=0, help="times a failed run is started again (from its "
                         "checkpoint when it left one) before it is recorded as failed")
+    parser.add_argument("--rerun-changed", action="store_true",
+                        help="run again (afresh, the old record and folder deleted) every run whose record or folder was "
+                             "made with another command; without it such a sweep is refused")
     parser.add_argument("--delete-checkpoints", action="store_true",
                         help="remove a run's checkpoint once the run has finished (checkpoints kept only to survive "
                              "interruptions, e.g. Rainbow's 0.7 GB with --save-buffer)")
@@ -227,6 +365,7 @@ def main():
     out = args.out.resolve()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     (out / "records").mkdir(exist_ok=True)
+    (out / "locks").mkdir(exist_ok=True)
     runs = []  # seeds outer, modes inner: interleaved in time
     for env_id in args.env_ids:
         for seed in args.seeds:
@@ -236,6 +375,35 @@ def main():
                            "--total-timesteps", str(args.total_timesteps), "--run-name", name,
                            *shlex.split(MODES[mode]), *shlex.split(args.extra)]
                 runs.append(dict(env_id=env_id, mode=mode, seed=seed, name=name, command=command))
+
+    if not args.report_only:  # one driver per folder
+        folder_lock = hold_lock(out / ".run.lock", "run.py")
+        if folder_lock is None:
+            sys.exit(f"run.py: error: another run.py is running a sweep into {out} "
+                     f"({(out / '.run.lock').read_text().strip()}); wait for it to end, or stop it (its runs checkpoint)")
+
+    # a record (or the run.json of a run's folder) counts only for the command that made it
+    changed = {}
+    for run in runs:
+        for path in (out / "records" / f"{run['name']}.json", out / "runs" / run["name"] / "run.json"):
+            try:
+                saved = json.loads(path.read_text())["command"] if path.exists() else None
+            except (ValueError, KeyError):
+                saved = None  # a half-written run.json of a run killed at its start: nothing to compare
+            if saved is not None and differences(saved, run["command"]):
+                changed[run["name"]] = differences(saved, run["command"])
+                break
+    if changed and not args.rerun_changed:
+        listed = "\n".join(f"  {name}: {'; '.join(d)}" for name, d in list(changed.items())[:10])
+        more = f"\n  ... and {len(changed) - 10} more" if len(changed) > 10 else ""
+        sys.exit(f"run.py: error: {len(changed)} of these runs in {out} were made with another command:\n{listed}{more}\n"
+                 "issue the sweep with the flags that made them, give another --out, or add --rerun-changed to run "
+                 "them again with these flags")
+    if changed and not args.report_only:
+        for name in changed:
+            (out / "records" / f"{name}.json").unlink(missing_ok=True)
+            shutil.rmtree(out / "runs" / name, ignore_errors=True)
+        print(f"--rerun-changed: {len(changed)} runs made with another command will run again: {', '.join(changed)}")
 
     # a run's record: the results of a finished run (from an earlier invocation too)
     old_times = {}  # folders from before records existed: wall-clock times from their results.csv
@@ -253,37 +421,68 @@ def main():
         return run.get("returncode") == 0
 
     lock = threading.Lock()
+    handles = dict(running={})  # the runs in flight: local processes by pid, cluster jobs and tasks by run name
+    stopped = []  # the signal this driver was stopped by, if any
+
+    def stop(signum, frame):
+        if not stopped:
+            print(f"run.py: {signal.Signals(signum).name}: asking the runs in flight to checkpoint and stop; no new runs "
+                  "start; the report follows", flush=True)
+            stopped.append(signum)
+        stop_handles(args, handles)
 
     def run_one(run):
+        if stopped:
+            return run  # not started: no record, the re-issued sweep runs it
+        run_lock = hold_lock(out / "locks" / f"{run['name']}.lock", f"run.py driving {run['name']}")
+        if run_lock is None:
+            print(f"{run['name']}: not run: {(out / 'locks' / (run['name'] + '.lock')).read_text().strip()} left a "
+                  "process that still writes it (`fuser` on the lock names it); stop that process first", flush=True)
+            return run
         start = time.time()
-        saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the checkpoint a died run left, if any
-        for attempt in range(1, args.retries + 2):  # a failed run is tried again, from its checkpoint if it left one
-            command, resumed_from = run["command"], None
-            if saved.exists():
-                command = [*command, "--resume", str(saved)]
-                resumed_from = torch.load(saved, map_location="cpu", weights_only=True).get("global_step")
-            else:
-                shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
-            threads = threads_per_run(args)  # no oversubscribed cores
-            code = launch(backend, args, command, out, out / "logs" / f"{run['name']}.log", threads)
-            if code == 0:
-                break
-        run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
-        if code == 0 and args.delete_checkpoints:
-            saved.unlink(missing_ok=True)
-        stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))  # noqa: E731
-        provenance = dict(command=shlex.join(command), commit=commit.removesuffix("+dirty"), dirty=commit.endswith("+dirty"),
-                          **where, start=stamp(start), end=stamp(time.time()), returncode=code, resumed_from=resumed_from,
-                          attempts=attempt)
-        if (out / "runs" / run["name"]).is_dir():  # the run's own folder: run.json beside its logs
-            (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
-        record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
-                      **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns", "learning")})
-        run.update(commit=provenance["commit"], dirty=provenance["dirty"])
-        path = out / "records" / f"{run['name']}.json"
-        path.with_suffix(".tmp").write_text(json.dumps(record))
-        path.with_suffix(".tmp").replace(path)  # a record is whole or absent
-        print(f"{run['name']}: exit {code} after {run['wall_s']:.0f} s", flush=True)
+        saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the last good checkpoint of a died run, if any
+        log = out / "logs" / f"{run['name']}.log"
+        log.unlink(missing_ok=True)
+        where, failure = {}, None
+        with run_lock:
+            for attempt in range(1, args.retries + 2):  # a failed run is tried again, from its last good checkpoint
+                command, resumed_from = run["command"], saved_step(saved) if saved.exists() else None
+                if resumed_from is not None:
+                    command = [*command, "--resume", str(saved)]
+                else:  # nothing to go on from (no checkpoint, or one that cannot be read): start afresh
+                    if saved.exists():
+                        print(f"{run['name']}: the checkpoint {saved} cannot be read: starting afresh", flush=True)
+                    shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
+                provenance = dict(command=shlex.join(command), status="running", start=stamp(start))
+                (out / "runs" / run["name"]).mkdir(parents=True, exist_ok=True)
+                (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
+                with open(log, "a") as f:
+                    f.write(f"run.py: attempt {attempt}: {shlex.join(command)}\n")
+                threads = threads_per_run(args)  # no oversubscribed cores
+                try:
+                    result = launch(backend, args, command, out, log, threads, handles, run["name"], run_lock.fileno())
+                    code, where, failure = result["returncode"], result["where"], None
+                except Exception as e:  # the cluster lost the run: a failed attempt like any other
+                    lines = str(e).strip().splitlines() or [""]
+                    code, failure = None, f"{type(e).__name__}: {lines[-1][:300]}"
+                    print(f"{run['name']}: attempt {attempt}: {failure}", flush=True)
+                if code == 0 or stopped:  # finished, or this driver was stopped: not a failure to retry
+                    break
+            run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
+            status = ("finished" if code == 0 else "interrupted" if stopped and code in INTERRUPTED | {None}
+                      else "failed")
+            provenance = dict(command=shlex.join(command), commit=commit.removesuffix("+dirty"), dirty=commit.endswith("+dirty"),
+                              **where, start=stamp(start), end=stamp(time.time()), returncode=code, status=status,
+                              failure=failure, resumed_from=resumed_from, attempts=attempt)
+            if (out / "runs" / run["name"]).is_dir():  # the run's own folder: run.json beside its logs
+                (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
+            record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
+                          **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns", "learning")})
+            run.update(commit=provenance["commit"], dirty=provenance["dirty"])
+            write_atomically(out / "records" / f"{run['name']}.json", json.dumps(record))  # a record is whole or absent
+            if code == 0 and args.delete_checkpoints:  # only once the record is safe
+                saved.unlink(missing_ok=True)
+        print(f"{run['name']}: {status}, exit {code} after {run['wall_s']:.0f} s", flush=True)
         with lock:
             report(args, out, runs)
         return run
@@ -291,13 +490,42 @@ def main():
     done = [run for run in runs if load_record(run)]
     if not args.report_only:
         todo = [run for run in runs if run not in done]
-        commit, where = git_commit(), environment()
+        commit = git_commit()
         print(f"{len(runs)} runs, {len(done)} already done, {len(todo)} to run, {args.workers} at a time, into {out}",
               flush=True)
+        held = []  # each run's lock, free unless a process left by a killed driver still writes the run
+        for run in todo:
+            run_lock = hold_lock(out / "locks" / f"{run['name']}.lock", "")
+            held.append(run["name"]) if run_lock is None else run_lock.close()
+        if held:
+            sys.exit(f"run.py: error: {len(held)} runs in {out} are still written by processes that a killed run.py left "
+                     f"({', '.join(held[:5])}); `fuser {out}/locks/*.lock` names them; stop them (SIGTERM: they checkpoint) "
+                     "and issue the sweep again")
         backend = start_backend(args, out) if todo else None
-        with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
-            list(pool.map(run_one, todo))
+        previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+        try:
+            with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
+                list(pool.map(run_one, todo))
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
     report(args, out, runs)
+    if not args.report_only and stopped:
+        sys.exit(128 + stopped[0])
+
+
+def stamp(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file, synced to disk before it is renamed over `path`."""
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    tmp.replace(path)
 
 
 def report(args, out: Path, runs: list):

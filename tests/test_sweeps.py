@@ -1,0 +1,184 @@
+"""benchmarks/run.py across interruptions: a re-issued sweep never mixes runs made with other flags, a run
+that fails keeps its last good checkpoint and is retried from it, a cluster job that times out is retried
+from its checkpoint, a stopped driver stops its runs (and no second driver shares its folder), and
+provenance comes from the process that ran the run."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import run  # noqa: E402
+
+# SAC on Pendulum, small: learning from step 200, 5 gradient steps every 50 env steps
+FLAGS = ("--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-frequency 50 --gradient-steps 5 "
+         "--loss-window 5 --eval-frequency 300 --eval-episodes 1 --no-cuda")
+NAME = "Pendulum-v1__per__1"
+
+
+def command(out, *options, steps=300, extra=FLAGS, modes=("per",)):
+    return [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids", "Pendulum-v1",
+            "--modes", *modes, "--seeds", "1", "--total-timesteps", str(steps), "--workers", "1", "--out", str(out),
+            f"--extra={extra}", *options]
+
+
+def sweep(out, *options, check=True, **kwargs) -> subprocess.CompletedProcess:
+    result = subprocess.run(command(out, *options, **kwargs), cwd=ROOT, capture_output=True, text=True, timeout=600)
+    if check:
+        assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    return result
+
+
+def record(out, name=NAME) -> dict:
+    return json.loads((out / "records" / f"{name}.json").read_text())
+
+
+def test_commands_are_compared_by_script_and_flags_and_not_by_where_they_ran():
+    old = "/venv/bin/python /a/maper_sac.py --env-id Hopper --seed 1 --total-timesteps 1000 --hidden-sizes 64 64 " \
+          "--save-buffer --checkpoint-frequency 100 --resume runs/x/maper_sac.pt"
+    same = ["/other/python", "/b/maper_sac.py", "--seed", "1", "--env-id", "Hopper", "--total-timesteps=1000",
+            "--hidden-sizes", "64", "64", "--checkpoint-frequency", "5000"]
+    assert run.differences(old, same) == []  # another Python, folder, order, checkpointing: the same run
+    other = ["/b/maper_td3.py", "--env-id", "Hopper", "--seed", "1", "--total-timesteps", "2000", "--hidden-sizes", "64",
+             "--eval-frequency", "500"]
+    assert run.differences(old, other) == [
+        "--eval-frequency absent (now --eval-frequency 500)", "--hidden-sizes 64 64 (now --hidden-sizes 64)",
+        "--total-timesteps 1000 (now --total-timesteps 2000)", "maper_sac.py (now maper_td3.py)"]
+
+
+def test_a_sweep_issued_again_with_other_flags_is_refused_or_run_again(tmp_path):
+    sweep(tmp_path)
+    first = record(tmp_path)
+    for options, kwargs, named in (([], dict(steps=350), "--total-timesteps 300 (now --total-timesteps 350)"),
+                                   ([], dict(extra=FLAGS + " --batch-size 8"), "--batch-size 16 (now --batch-size 8)")):
+        refused = sweep(tmp_path, *options, check=False, **kwargs)
+        assert refused.returncode != 0 and "1 of these runs" in refused.stderr and named in refused.stderr, refused.stderr
+        assert record(tmp_path) == first  # nothing was touched
+    # run-control flags that cannot change a result are not a difference: the run is skipped as done
+    assert "1 already done, 0 to run" in sweep(tmp_path, extra=FLAGS + " --checkpoint-frequency 100").stdout
+    rerun = sweep(tmp_path, "--rerun-changed", steps=350)
+    assert "1 to run" in rerun.stdout
+    again = record(tmp_path)
+    assert "--total-timesteps 350" in again["command"] and again["curve"][-1][0] == 350
+
+
+def test_a_run_that_fails_keeps_its_last_good_checkpoint_and_is_retried_from_it(tmp_path, monkeypatch):
+    # the run diverges at its first attempt only: a priority turns NaN at step 400 (after the checkpoint at 300)
+    extra = FLAGS + " --checkpoint-frequency 150 --save-buffer"
+    marker = tmp_path / "diverged"
+    monkeypatch.setenv("PYTHONPATH", f"{ROOT / 'tests' / 'diverge'}{os.pathsep}{ROOT}")  # sitecustomize: the NaN, once
+    monkeypatch.setenv("DIVERGE_AT_STEP", "400")
+    monkeypatch.setenv("DIVERGE_MARKER", str(marker))
+    result = sweep(tmp_path, "--retries", "1", steps=600, extra=extra)
+    assert marker.exists()  # the first attempt did diverge
+    done = record(tmp_path)
+    assert done["returncode"] == 0 and done["attempts"] == 2 and done["status"] == "finished", result.stdout
+    assert done["resumed_from"] == 300  # the periodic checkpoint before the error, not the state at the error
+    log = (tmp_path / "logs" / f"{NAME}.log").read_text()
+    assert "the state at the error in runs/Pendulum-v1__per__1/maper_sac.error.pt, the last good checkpoint in " \
+           "runs/Pendulum-v1__per__1/maper_sac.pt" in log
+    assert f"run.py: attempt 2: " in log and f"--resume {tmp_path}/runs/{NAME}/maper_sac.pt" in log
+    at_error = torch.load(tmp_path / "runs" / NAME / "maper_sac.error.pt", weights_only=True)
+    assert at_error["global_step"] == 399
+
+
+def test_an_unreadable_checkpoint_is_set_aside_and_the_run_starts_afresh(tmp_path):
+    (tmp_path / "runs" / NAME).mkdir(parents=True)
+    (tmp_path / "runs" / NAME / "maper_sac.pt").write_bytes(b"half a checkpoint")
+    result = sweep(tmp_path, extra=FLAGS + " --checkpoint-frequency 100")
+    assert "cannot be read: starting afresh" in result.stdout
+    assert record(tmp_path)["returncode"] == 0 and record(tmp_path)["resumed_from"] is None
+
+
+def wait_for(condition, seconds=120):
+    deadline = time.time() + seconds
+    while time.time() < deadline and not condition():
+        time.sleep(0.1)
+    assert condition()
+
+
+def sweep_processes(out) -> list:
+    """The pids of every process whose command line names `out`: the driver and its runs."""
+    found = []
+    for pid in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if str(out).encode() in f.read() and int(pid) != os.getpid():
+                    found.append(int(pid))
+        except (OSError, ValueError):
+            continue
+    return found
+
+
+STOPPED_STEPS = 5000  # far more than the driver gets to before it is stopped
+
+
+@pytest.mark.parametrize("stop", ["SIGTERM to the driver", "Ctrl-C to the process group"])
+def test_a_stopped_sweep_stops_its_runs_and_the_reissued_sweep_finishes_them(tmp_path, stop):
+    extra = FLAGS + " --checkpoint-frequency 100 --save-buffer"
+    driver = subprocess.Popen(command(tmp_path, "--retries", "2", steps=STOPPED_STEPS, extra=extra), cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    checkpoint = tmp_path / "runs" / NAME / "maper_sac.pt"
+    wait_for(checkpoint.exists)
+    # a second driver on the same folder is refused while the first is alive
+    second = sweep(tmp_path, check=False, steps=STOPPED_STEPS, extra=extra)
+    assert second.returncode == 1 and "another run.py is running a sweep into" in second.stderr, second.stderr
+    if stop == "SIGTERM to the driver":
+        driver.send_signal(signal.SIGTERM)
+    else:  # what a terminal sends: SIGINT to the driver and its run at once
+        os.killpg(driver.pid, signal.SIGINT)
+    output, _ = driver.communicate(timeout=120)
+    assert driver.returncode == (143 if stop.startswith("SIGTERM") else 130), output
+    assert sweep_processes(tmp_path) == []  # no run left behind
+    stopped = record(tmp_path)
+    assert stopped["status"] == "interrupted" and stopped["attempts"] == 1, output  # an interruption is not retried
+    assert stopped["returncode"] == (143 if stop.startswith("SIGTERM") else 130)
+    step = torch.load(checkpoint, weights_only=True)["global_step"]
+    assert 0 < step < STOPPED_STEPS
+    assert (tmp_path / "results.md").exists()
+    # issued again, the same command resumes the interrupted run from its checkpoint and finishes it
+    again = sweep(tmp_path, steps=STOPPED_STEPS, extra=extra)
+    assert "1 runs, 0 already done, 1 to run" in again.stdout
+    finished = record(tmp_path)
+    assert finished["returncode"] == 0 and finished["resumed_from"] == step and finished["status"] == "finished"
+
+
+def test_a_cluster_job_that_times_out_is_retried_from_its_checkpoint(tmp_path):
+    """submitit's local executor, the Slurm backend without Slurm: each job has 1 minute; 50 s before that the
+    job's run is told to checkpoint and stop; the sweep retries it from there, and writes its report."""
+    extra = FLAGS + " --checkpoint-frequency 100 --save-buffer --eval-episodes 0"
+    result = sweep(tmp_path, "--backend", "slurm", "--slurm-cluster", "local", "--cpus-per-run", "1", "--slurm-time",
+                   "1", "--signal-delay", "50", "--retries", "20", steps=4000, extra=extra, check=False)
+    done = record(tmp_path)
+    assert done["returncode"] == 0 and done["status"] == "finished", (result.stdout[-2000:], result.stderr[-2000:])
+    assert done["attempts"] >= 2 and done["resumed_from"] > 0  # it timed out at least once, and went on
+    assert "attempt 2" in (tmp_path / "logs" / f"{NAME}.log").read_text()
+    assert "stopped by SIGTERM" in (tmp_path / "logs" / f"{NAME}.log").read_text()
+    assert (tmp_path / "results.md").exists() and result.returncode == 0
+
+
+def test_provenance_is_what_the_process_that_ran_the_run_measured(tmp_path, monkeypatch):
+    """The record's host, CPUs, device and packages are those run_subprocess returns (measured where it runs: a
+    cluster node), not the driver's."""
+    real = run.run_subprocess
+
+    def on_a_node(*args, **kwargs):
+        result = real(*args, **kwargs)
+        return dict(result, where=dict(result["where"], host="node-7", cpus=96, device="NVIDIA H100"))
+
+    monkeypatch.setattr(run, "run_subprocess", on_a_node)
+    monkeypatch.setattr(sys, "argv", command(tmp_path)[1:])
+    monkeypatch.chdir(ROOT)
+    run.main()
+    provenance = json.loads((tmp_path / "runs" / NAME / "run.json").read_text())
+    for kept in (record(tmp_path), provenance):
+        assert (kept["host"], kept["cpus"], kept["device"]) == ("node-7", 96, "NVIDIA H100")
+        assert kept["packages"]["torch"] and kept["python"]  # the rest as measured
