@@ -301,3 +301,16 @@ def test_the_rainbow_step_benchmark_clocks_each_phase_once_in_order():
     rainbow_step.gradient_step(agent, clock)
     assert len(clock) == len(rainbow_step.PHASES) + 1
     assert np.all(np.diff(clock) > 0)
+
+
+def test_the_random_policy_score_is_repeatable_and_merges_into_its_file(tmp_path):
+    import random_policy
+
+    first, again = random_policy.random_returns("Pendulum-v1", 3, 7), random_policy.random_returns("Pendulum-v1", 3, 7)
+    assert first == again and len(set(first)) == 3 and all(-2000 < r < 0 for r in first)
+    out = tmp_path / "random.json"
+    out.write_text(json.dumps({"Other-v0": {"mean": 1.0}}))
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "random_policy.py"), "--env-ids", "Pendulum-v1",
+                    "--episodes", "3", "--seed", "7", "--out", str(out)], check=True, capture_output=True)
+    scores = json.loads(out.read_text())
+    assert scores["Other-v0"] == {"mean": 1.0} and scores["Pendulum-v1"]["mean"] == pytest.approx(np.mean(first))

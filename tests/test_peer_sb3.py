@@ -1,0 +1,36 @@
+"""benchmarks/peer_sb3.py, Stable-Baselines3 beside our SAC and TD3. SB3 lives in its own environment
+(benchmarks/requirements-sb3.txt, ../venv-sb3 beside the repository); without it these tests are skipped."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import aggregate  # noqa: E402
+
+SB3_PYTHON = ROOT.parent / "venv-sb3" / "bin" / "python"
+pytestmark = pytest.mark.skipif(not SB3_PYTHON.exists(), reason="no Stable-Baselines3 environment at ../venv-sb3")
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_sb3_runs_are_recorded_as_one_more_mode_with_our_evaluations(tmp_path, algo):
+    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_sb3.py"), "--algo", algo, "--env-id", "Pendulum-v1",
+               "--seeds", "1", "--total-timesteps", "400", "--learning-starts", "200", "--eval-frequency", "300",
+               "--eval-episodes", "2", "--out", str(tmp_path)]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    record = json.loads((tmp_path / "records" / "Pendulum-v1__sb3__1.json").read_text())
+    assert record["mode"] == "sb3" and record["returncode"] == 0 and record["packages"]["stable-baselines3"]
+    assert [step for step, _ in record["curve"]] == [300, 400]  # every --eval-frequency steps, and at the end
+    assert all(-2000 < value < 0 for _, value in record["curve"])  # Pendulum's returns: 200 steps of cost
+    assert record["sb3_settings"]["gamma"] == "0.98" and record["sb3_settings"]["train_freq"] == "64"
+    assert aggregate.load_scores(tmp_path) == {("Pendulum-v1", "sb3"): {1: record["curve"][-1][1]}}
+    again = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "done already" in again.stdout
+    refused = subprocess.run([*command[:-2], "--eval-episodes", "3", "--out", str(tmp_path)], cwd=ROOT,
+                             capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "was made with another command" in refused.stderr
