@@ -201,7 +201,7 @@ def main():
     modes = sorted({mode for _, mode in scores})
     reference, label = None, "min-max normalised"
     if args.reference == "atari":
-        from atari100k import SCORES  # beside this file
+        from scores import SCORES  # benchmarks/scores.py, beside this file
 
         reference = {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
         label = "human-normalised"

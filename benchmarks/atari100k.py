@@ -28,22 +28,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scores import SCORES  # benchmarks/scores.py, beside this file
 
 ROOT = Path(__file__).resolve().parents[1]
-
-# DER at 100k, random and human scores: the SPR paper's analysis notebook (mila-iqia/spr,
-# analysis/100k_comparison.ipynb); random and human match google-research/rliable (../shared/ANCHORS.md)
-SCORES = {  # game: (DER, random, human)
-    "Alien": (739.9, 227.8, 7127.7), "Amidar": (188.6, 5.8, 1719.5), "Assault": (431.2, 222.4, 742.0),
-    "Asterix": (470.8, 210.0, 8503.3), "BankHeist": (51.0, 14.2, 753.1), "BattleZone": (10124.6, 2360.0, 37187.5),
-    "Boxing": (0.2, 0.1, 12.1), "Breakout": (1.9, 1.7, 30.5), "ChopperCommand": (861.8, 811.0, 7387.8),
-    "CrazyClimber": (16185.3, 10780.5, 35829.4), "DemonAttack": (508.0, 152.1, 1971.0), "Freeway": (27.9, 0.0, 29.6),
-    "Frostbite": (866.8, 65.2, 4334.7), "Gopher": (349.5, 257.6, 2412.5), "Hero": (6857.0, 1027.0, 30826.4),
-    "Jamesbond": (301.6, 29.0, 302.8), "Kangaroo": (779.3, 52.0, 3035.0), "Krull": (2851.5, 1598.0, 2665.5),
-    "KungFuMaster": (14346.1, 258.5, 22736.3), "MsPacman": (1204.1, 307.3, 6951.6), "Pong": (-19.3, -20.7, 14.6),
-    "PrivateEye": (97.8, 24.9, 69571.3), "Qbert": (1152.9, 163.9, 13455.0), "RoadRunner": (9600.0, 11.5, 7845.0),
-    "Seaquest": (354.1, 68.4, 42054.7), "UpNDown": (2877.4, 533.4, 11693.2),
-}
 
 
 def normalised(game: str, score: float) -> float:

@@ -314,3 +314,18 @@ def test_the_random_policy_score_is_repeatable_and_merges_into_its_file(tmp_path
                     "--episodes", "3", "--seed", "7", "--out", str(out)], check=True, capture_output=True)
     scores = json.loads(out.read_text())
     assert scores["Other-v0"] == {"mean": 1.0} and scores["Pendulum-v1"]["mean"] == pytest.approx(np.mean(first))
+
+
+def test_no_two_files_of_benchmarks_import_each_other():
+    import ast
+
+    local = {path.stem: path for path in (ROOT / "benchmarks").glob("*.py")}
+    imports = {}
+    for name, path in local.items():
+        tree = ast.parse(path.read_text())
+        found = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+        found |= {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
+        imports[name] = found & set(local) - {name}
+    assert imports["atari100k"] >= {"scores"} and imports["aggregate"] >= {"scores"}  # the published scores' one home
+    pairs = sorted((a, b) for a in imports for b in imports[a] if a in imports.get(b, set()) and a < b)
+    assert not pairs, pairs
