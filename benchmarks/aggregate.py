@@ -32,13 +32,18 @@ REPS = 10_000  # bootstrap replications (rliable's default is 50,000; 10,000 mov
 warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
 
 
-def load_scores(results: Path) -> dict:
-    """{(env_id, mode): {seed: final score}} from the run records (or, for older folders, results.csv)."""
+def load_scores(results: Path, score: str = "final") -> dict:
+    """{(env_id, mode): {seed: score}} from the run records (or, for older folders, results.csv): the final
+    evaluation return (score="final"), or the mean of every evaluation of the run (score="mean": the area
+    under the learning curve over its length, the sample-efficiency score)."""
     scores = {}
     records = sorted((results / "records").glob("*.json")) if (results / "records").exists() else []
+    summary = {"final": lambda curve: curve[-1][1], "mean": lambda curve: float(np.mean([v for _, v in curve]))}[score]
     if records:
         rows = [json.loads(path.read_text()) for path in records]
-        rows = [dict(r, final_eval=r["curve"][-1][1] if r["curve"] else None) for r in rows if r["returncode"] == 0]
+        rows = [dict(r, final_eval=summary(r["curve"]) if r["curve"] else None) for r in rows if r["returncode"] == 0]
+    elif score != "final":
+        raise ValueError(f"{results} has no records: only the final score (results.csv) is known")
     else:
         with open(results / "results.csv") as f:
             rows = [r for r in csv.DictReader(f) if r["final_eval"] not in ("", "None")]
@@ -48,10 +53,13 @@ def load_scores(results: Path) -> dict:
     return scores
 
 
-def load_folders(folders: list) -> dict:
+def load_folders(folders: list, score: str = "final", cells: bool = False) -> dict:
     """load_scores of several folders into one dict; a mode that more than one folder holds is renamed
-    mode@folder-name in every folder that holds it."""
-    loaded = [(folder, load_scores(folder)) for folder in folders]
+    mode@folder-name in every folder that holds it. With cells=True each folder is one cell of a sweep (e.g.
+    td3_hopper and sac_hopper, both on HopperBulletEnv-v0): its runs' env is the folder's name instead."""
+    loaded = [(folder, load_scores(folder, score)) for folder in folders]
+    if cells:
+        return {(folder.name, mode): by_seed for folder, scores in loaded for (_, mode), by_seed in scores.items()}
     holders = {}
     for folder, scores in loaded:
         for _, mode in scores:
@@ -182,14 +190,22 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, nargs="+", required=True, help="benchmarks/run.py --out folders")
     parser.add_argument("--reference", choices=["atari", "minmax"], default="minmax",
-                        help="atari: human-normalised (random and human scores of atari100k.py); minmax: per env")
+                        help="atari: human-normalised (random and human scores of benchmarks/scores.py); minmax: per env")
+    parser.add_argument("--reference-file", type=Path, default=None,
+                        help="a JSON file {env (or cell): [low, high]} to normalise by, (score - low) / (high - low); "
+                             "e.g. a random policy's score and a published one")
+    parser.add_argument("--score", choices=["final", "mean"], default="final",
+                        help="a run's score: its final evaluation return, or the mean of all its evaluations (the area "
+                             "under its learning curve)")
+    parser.add_argument("--cells", action="store_true",
+                        help="each --results folder is one cell of a sweep: its folder name stands for the env")
     parser.add_argument("--envs", nargs="+", default=None, help="only these envs (default: every env found)")
     parser.add_argument("--out", type=Path, default=None,
                         help="the markdown report (default: aggregate.md in the folder; needed with several folders)")
     args = parser.parse_args()
     if len(args.results) > 1 and args.out is None:
         parser.error("with several --results folders, say where the report goes with --out")
-    scores = load_folders(args.results)
+    scores = load_folders(args.results, args.score, args.cells)
     if args.envs:
         missing = sorted(set(args.envs) - {env for env, _ in scores})
         if missing:
@@ -205,6 +221,11 @@ def main():
 
         reference = {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
         label = "human-normalised"
+    if args.reference_file:
+        reference = {key: tuple(bounds) for key, bounds in json.loads(args.reference_file.read_text()).items()}
+        label = f"normalised by {args.reference_file.name}"
+    if args.score == "mean":
+        label += ", mean over the run's evaluations"
     text, matrices = report(scores, envs, modes, reference, label)
     out = args.out or args.results[0] / "aggregate.md"
     out.write_text(text)

@@ -9,7 +9,10 @@ Beside figure1.png it writes figure1.md with the numbers the figure is read by: 
 TD error at given steps, the first env step at which it falls below half its peak (the peak taken after a
 warm-up: the TD error spikes as learning starts, and that spike halves within a few thousand steps in
 every mode), and Q estimate minus discounted return at the same steps. It reads the TensorBoard logs
-in --out/runs (run folders named {env}__{mode}__{seed}).
+in --out/runs (run folders named {env}__{mode}__{seed}), or, where those are gone (they are not committed)
+or with --from-records, the runs' records in --out/records: their learning signals are thinned to at most
+100 chunk means per series (the evaluations, 16 points in 150k steps, are kept whole), so the TD error is
+smoothed a little more there.
 
   python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
 """
@@ -36,6 +39,21 @@ def read_runs(out: Path) -> dict:
         events.Reload()
         runs[parts[1]].append({tag: (np.array([e.step for e in events.Scalars(tag)]),
                                      np.array([e.value for e in events.Scalars(tag)])) for tag in events.Tags()["scalars"]})
+    return dict(runs)
+
+
+def read_records(out: Path) -> dict:
+    """The same as read_runs, from the runs' records (benchmarks/run.py's records/{run}.json of exit code 0)."""
+    import json
+
+    runs = defaultdict(list)
+    for path in sorted((out / "records").glob("*.json")):
+        record = json.loads(path.read_text())
+        if record.get("returncode") != 0:
+            continue
+        series = dict(record.get("learning", {}), **{"eval/episodic_return": record["curve"]})
+        runs[record["mode"]].append({tag: (np.array([s for s, _ in points]), np.array([v for _, v in points], float))
+                                     for tag, points in series.items() if points})
     return dict(runs)
 
 
@@ -107,12 +125,15 @@ def main():
                         help="env steps at which figure1.md gives the TD error and Q estimate minus discounted return")
     parser.add_argument("--warmup", type=int, default=10_000,
                         help="env steps after the first logged TD error before its peak is sought (the spike as learning starts)")
+    parser.add_argument("--from-records", action="store_true",
+                        help="read the runs' records even where their TensorBoard folders are there")
     args = parser.parse_args()
     if args.warmup < 0 or args.smooth < 1:
         parser.error("--warmup must be >= 0 and --smooth >= 1")
-    runs = read_runs(args.out)
+    from_records = args.from_records or not (args.out / "runs").is_dir()
+    runs = read_records(args.out) if from_records else read_runs(args.out)
     if not runs:
-        parser.error(f"no run folders ({{env}}__{{mode}}__{{seed}}) in {args.out / 'runs'}")
+        parser.error(f"no finished runs in {args.out / ('records' if from_records else 'runs')}")
 
     import matplotlib
 

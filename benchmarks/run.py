@@ -124,13 +124,15 @@ def differences(saved, command) -> list:
             if a.get(k) != b.get(k)]
 
 
-def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dict = None, lock_fd: int = None) -> dict:
+def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dict = None, stopping=None,
+                   lock_fd: int = None) -> dict:
     """Run one training run to completion with `threads` CPU threads (stdout and stderr appended to `log`) and
     return its exit code and the machine it ran on. This is also what a Ray task or a Slurm job runs: there, a
     stop signal to the job (SIGTERM, SIGINT, SIGHUP, or SIGUSR2, the warning Slurm and submitit send before the
     time limit) or Ray's cancel reaches the run as SIGTERM, and the run checkpoints and exits before it is
-    killed. Here, `running` holds the process while it runs, for the driver's own signal handler; `lock_fd`,
-    the run's lock, is held by the run too, so that it stays locked while the run lives, driver or not."""
+    killed. Here, `running` holds the process while it runs, for the driver's own signal handler, and a run
+    that starts after the driver was stopped (`stopping`, an Event, is set) is stopped at once; `lock_fd`, the
+    run's lock, is held by the run too, so that it stays locked while the run lives, driver or not."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     with open(log, "a") as f:
         process = subprocess.Popen(command, cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT,
@@ -140,8 +142,10 @@ def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dic
         if process.poll() is None:
             process.send_signal(signal.SIGTERM)
 
-    if running is not None:
-        running[process.pid] = process
+    if running is not None:  # first in `running`, then the check: the driver's handler sets `stopping` first,
+        running[process.pid] = process  # then signals what is in `running`, so one of the two reaches this run
+        if stopping is not None and stopping.is_set():
+            stop()
     job = threading.current_thread() is threading.main_thread()  # a job's or task's own process, not the driver's
     previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS} if job else {}
     try:
@@ -210,7 +214,7 @@ def launch(backend, args, command: list, cwd: Path, log: Path, threads: int, han
             handles[name] = backend.submit(run_subprocess, command, str(cwd), str(log), threads)
             return handles[name].result()
         handles[name] = "local"  # reached through `running`
-        return run_subprocess(command, str(cwd), str(log), threads, handles["running"], lock_fd)
+        return run_subprocess(command, str(cwd), str(log), threads, handles["running"], handles["stopping"], lock_fd)
     finally:
         handles.pop(name, None)
 
@@ -218,11 +222,12 @@ def launch(backend, args, command: list, cwd: Path, log: Path, threads: int, han
 def stop_handles(args, handles: dict) -> None:
     """Ask every run in flight to checkpoint and stop: SIGTERM to each local run; to each Slurm job the same
     signal (it reaches the run through run_subprocess); Ray's cancel to each task."""
+    handles["stopping"].set()
     for process in list(handles["running"].values()):
         if process.poll() is None:
             process.send_signal(signal.SIGTERM)
     for name, handle in list(handles.items()):
-        if name == "running" or handle == "local":
+        if name in ("running", "stopping") or handle == "local":
             continue
         try:
             if args.backend == "ray":
@@ -289,7 +294,7 @@ def environment() -> dict:
 
 # the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone
 LEARNING_TAGS = ("losses/", "charts/xi_", "charts/clip_fraction", "charts/feature_variance", "charts/q_estimate",
-                 "charts/is_weight_mean", "charts/beta")
+                 "charts/is_weight_mean", "charts/beta", "eval/q_estimate", "eval/discounted_return")
 
 
 def thinned(series: list, points: int = 100) -> list:
@@ -421,7 +426,8 @@ def main():
         return run.get("returncode") == 0
 
     lock = threading.Lock()
-    handles = dict(running={})  # the runs in flight: local processes by pid, cluster jobs and tasks by run name
+    # the runs in flight: local processes by pid, cluster jobs and tasks by run name; set once the driver is stopped
+    handles = dict(running={}, stopping=threading.Event())
     stopped = []  # the signal this driver was stopped by, if any
 
     def stop(signum, frame):
@@ -441,8 +447,7 @@ def main():
             return run
         start = time.time()
         saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the last good checkpoint of a died run, if any
-        log = out / "logs" / f"{run['name']}.log"
-        log.unlink(missing_ok=True)
+        log = out / "logs" / f"{run['name']}.log"  # every attempt's output, each after a line naming it
         where, failure = {}, None
         with run_lock:
             for attempt in range(1, args.retries + 2):  # a failed run is tried again, from its last good checkpoint
@@ -457,7 +462,7 @@ def main():
                 (out / "runs" / run["name"]).mkdir(parents=True, exist_ok=True)
                 (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
                 with open(log, "a") as f:
-                    f.write(f"run.py: attempt {attempt}: {shlex.join(command)}\n")
+                    f.write(f"run.py: attempt {attempt}, {stamp(time.time())}: {shlex.join(command)}\n")
                 threads = threads_per_run(args)  # no oversubscribed cores
                 try:
                     result = launch(backend, args, command, out, log, threads, handles, run["name"], run_lock.fileno())
@@ -505,13 +510,18 @@ def main():
         previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
         try:
             with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
-                list(pool.map(run_one, todo))
+                futures = [pool.submit(run_one, run) for run in todo]
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
+        broken = [(run["name"], f.exception()) for run, f in zip(todo, futures) if f.exception() is not None]
+        for name, e in broken:  # a bug of run.py's own, not the run's: named, and the others still reported
+            print(f"run.py: error while handling {name}: {type(e).__name__}: {e}", flush=True)
     report(args, out, runs)
     if not args.report_only and stopped:
         sys.exit(128 + stopped[0])
+    if not args.report_only and broken:
+        sys.exit(1)
 
 
 def stamp(t: float) -> str:

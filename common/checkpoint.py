@@ -156,13 +156,14 @@ def load_into(module_or_optimizer, state_dict, what: str) -> None:
 
 
 class StopSignals:
-    """While active, SIGTERM, SIGINT and SIGUSR2 (a pre-emption, Ctrl-C, a cluster's warning that the job's time
-    is up: Slurm's --signal, submitit's default) only set `received` to the signal's name: the training loop
-    finishes its iteration, checkpoints and exits with 128 + the signal's number. A second Ctrl-C (SIGINT)
-    stops at once; a repeated SIGTERM or SIGUSR2 changes nothing (a cluster may send both, or send one to the
-    job and to each of its processes; it kills with SIGKILL when its grace period ends)."""
+    """While active, SIGTERM, SIGINT, SIGHUP and SIGUSR2 (a pre-emption, Ctrl-C, a closed terminal, a cluster's
+    warning that the job's time is up: Slurm's --signal, submitit's default) only set `received` to the signal's
+    name: the training loop finishes its iteration, checkpoints and exits with 128 + the signal's number. A
+    second Ctrl-C (SIGINT) stops at once; any other repeated signal changes nothing (a cluster may send two, or
+    send one to the job and to each of its processes, and a sweep driver forwards what it gets; the cluster
+    kills with SIGKILL when its grace period ends)."""
 
-    SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGUSR2)
+    SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGUSR2)
 
     def __init__(self):
         self.received = None

@@ -76,6 +76,7 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     assert record["commit"] and "--replay uniform" in record["command"]
     # the learning signals, thinned, outlive the run's TensorBoard folder
     assert "losses/qf_loss" in record["learning"] and "eval/episodic_return" not in record["learning"]
+    assert "eval/q_estimate" in record["learning"] and "eval/discounted_return" in record["learning"]  # Figure 1(c)
     assert all(0 < len(series) <= 100 for series in record["learning"].values())
     # provenance, beside the run's logs and in its record
     provenance = json.loads((tmp_path / "runs" / "Pendulum-v1__uniform__1" / "run.json").read_text())
@@ -139,6 +140,21 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
     assert rows[3] == "| b | 2 | 1 | 0.4 | 300 | +3.5 | -1.5 | 150.0 |"
     assert rows[4] == "| c | 2 | 1 | 0.8 | 400 | +3.5 | -1.5 | 150.0 |"
     assert (tmp_path / "figure1.png").stat().st_size > 10_000
+    # the same runs as records (what outlives the TensorBoard folders): the same numbers
+    (tmp_path / "records").mkdir()
+    for mode in td:
+        for seed in (1, 2):
+            learning = {"losses/td_error": [[100 * (i + 1), v] for i, v in enumerate(td[mode])],
+                        "eval/q_estimate": [[200, 10.0 + seed], [400, 9.0]],
+                        "eval/discounted_return": [[200, 8.0], [400, 9.0 + seed]]}
+            record = dict(mode=mode, seed=seed, returncode=0, curve=[[200, 100.0 * seed], [400, 100.0 * seed]],
+                          learning=learning)
+            (tmp_path / "records" / f"Env-v0__{mode}__{seed}.json").write_text(json.dumps(record))
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "figure1.py"), "--out", str(tmp_path),
+                             "--smooth", "1", "--at", "200", "400", "--warmup", "100", "--from-records"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (tmp_path / "figure1.md").read_text().splitlines() == rows
 
 
 def results_without_timings(out) -> list:
@@ -329,3 +345,15 @@ def test_no_two_files_of_benchmarks_import_each_other():
     assert imports["atari100k"] >= {"scores"} and imports["aggregate"] >= {"scores"}  # the published scores' one home
     pairs = sorted((a, b) for a in imports for b in imports[a] if a in imports.get(b, set()) and a < b)
     assert not pairs, pairs
+
+
+def test_a_runs_score_is_its_final_or_its_mean_evaluation_and_cells_keep_their_folder(tmp_path):
+    for cell, curve in (("td3_hopper", [[10, 0.0], [20, 10.0], [30, 2.0]]), ("sac_hopper", [[10, 4.0], [20, 8.0]])):
+        (tmp_path / cell / "records").mkdir(parents=True)
+        record = dict(env_id="HopperBulletEnv-v0", mode="uniform", seed=1, returncode=0, curve=curve)
+        (tmp_path / cell / "records" / "HopperBulletEnv-v0__uniform__1.json").write_text(json.dumps(record))
+    assert aggregate.load_scores(tmp_path / "td3_hopper") == {("HopperBulletEnv-v0", "uniform"): {1: 2.0}}
+    assert aggregate.load_scores(tmp_path / "td3_hopper", "mean") == {("HopperBulletEnv-v0", "uniform"): {1: 4.0}}
+    folders = [tmp_path / "td3_hopper", tmp_path / "sac_hopper"]
+    assert aggregate.load_folders(folders, "mean", cells=True) == {("td3_hopper", "uniform"): {1: 4.0},
+                                                                    ("sac_hopper", "uniform"): {1: 6.0}}

@@ -333,3 +333,15 @@ def test_random_states_of_numpy_and_torch_generators_round_trip_and_a_missing_on
     assert torch.equal(torch.randint(100, (3,), generator=torch_gen), expected[1])
     with pytest.raises(common.checkpoint.CheckpointError, match="no random state for model_pool_indices"):
         common.checkpoint.set_rng_states(saved, buffer=numpy_gen, model_pool_indices=torch_gen)
+
+
+def test_a_stop_signal_is_noted_once_and_only_ctrl_c_after_it_stops_at_once():
+    """A cluster may send SIGUSR2, then SIGTERM, and a sweep driver forwards another: the run notes the first and
+    goes on to its checkpoint; a person's Ctrl-C after a first signal stops it at once."""
+    code = ("import os, signal, time\nfrom common.checkpoint import StopSignals\nwith StopSignals() as stop:\n"
+            "    for s in (signal.SIGUSR2, signal.SIGTERM, signal.SIGHUP, signal.SIGTERM):\n"
+            "        os.kill(os.getpid(), s)\n        time.sleep(0.05)\n"
+            "    print(stop.received, stop.exit_code, flush=True)\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n    time.sleep(2)\n    print('not stopped', flush=True)\n")
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.stdout == "SIGUSR2 140\n" and result.returncode == -signal.SIGINT, (result.stdout, result.stderr)

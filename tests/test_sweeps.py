@@ -85,7 +85,7 @@ def test_a_run_that_fails_keeps_its_last_good_checkpoint_and_is_retried_from_it(
     log = (tmp_path / "logs" / f"{NAME}.log").read_text()
     assert "the state at the error in runs/Pendulum-v1__per__1/maper_sac.error.pt, the last good checkpoint in " \
            "runs/Pendulum-v1__per__1/maper_sac.pt" in log
-    assert f"run.py: attempt 2: " in log and f"--resume {tmp_path}/runs/{NAME}/maper_sac.pt" in log
+    assert "run.py: attempt 2, " in log and f"--resume {tmp_path}/runs/{NAME}/maper_sac.pt" in log
     at_error = torch.load(tmp_path / "runs" / NAME / "maper_sac.error.pt", weights_only=True)
     assert at_error["global_step"] == 399
 
@@ -182,3 +182,17 @@ def test_provenance_is_what_the_process_that_ran_the_run_measured(tmp_path, monk
     for kept in (record(tmp_path), provenance):
         assert (kept["host"], kept["cpus"], kept["device"]) == ("node-7", 96, "NVIDIA H100")
         assert kept["packages"]["torch"] and kept["python"]  # the rest as measured
+
+
+def test_a_run_that_starts_after_the_driver_was_stopped_is_stopped_at_once(tmp_path):
+    """The driver's handler sets `stopping`, then signals the runs it knows; a run launched in between (its
+    thread was past the check) sees `stopping` and gets its SIGTERM at once instead of running to its end."""
+    import threading
+
+    stopping, running = threading.Event(), {}
+    stopping.set()
+    start = time.time()
+    result = run.run_subprocess([sys.executable, "-c", "import time; time.sleep(60)"], str(tmp_path),
+                                str(tmp_path / "log"), 1, running, stopping)
+    assert result["returncode"] == -signal.SIGTERM and time.time() - start < 30 and running == {}
+    assert result["where"]["host"] and result["where"]["packages"]["torch"]
