@@ -118,7 +118,7 @@ def sweep_processes(out) -> list:
     return found
 
 
-STOPPED_STEPS = 5000  # far more than the driver gets to before it is stopped
+STOPPED_STEPS = 2500  # far more than the run gets to before the driver is stopped (at its first checkpoint, step 100)
 
 
 @pytest.mark.parametrize("stop", ["SIGTERM to the driver", "Ctrl-C to the process group"])
