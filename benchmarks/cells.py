@@ -1,0 +1,109 @@
+"""Per-cell report of a sweep whose cells are folders (the continuous-control sweep: td3_hopper, ...): for each
+cell, every mode's evaluation curve with its 95% interval over seeds on one plot (Stable-Baselines3's `sb3`
+records among them), a table of the final return and the mean evaluation return (the area under the curve over
+its length) per mode, every seed, and the base check: is our plain agent (`uniform`) within the peer's (`sb3`)
+95% bootstrap interval of the mean, or above it?
+
+  python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k/td3_halfcheetah \
+      benchmarks/results/cc150k/sac_hopper --out benchmarks/results/cc150k/cells.md
+
+Writes --out (markdown) and, beside it, {cell}_curves.png per cell. Only records of exit code 0 count.
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from aggregate import curve_interval, per_env_intervals
+
+ORDER = ("sb3", "uniform", "per", "maper")  # the peer, then ours from the plain agent up; other modes after
+
+
+def load_cell(folder: Path) -> dict:
+    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs."""
+    runs = {}
+    for path in sorted((folder / "records").glob("*.json")):
+        record = json.loads(path.read_text())
+        if record.get("returncode") == 0 and record.get("curve"):
+            runs.setdefault(record["mode"], {})[int(record["seed"])] = [tuple(p) for p in record["curve"]]
+    return dict(sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0])))
+
+
+def scores(curves: dict) -> tuple:
+    """{seed: final return}, {seed: mean of the evaluations} of one mode's curves."""
+    return ({seed: c[-1][1] for seed, c in curves.items()}, {seed: float(np.mean([v for _, v in c])) for seed, c in curves.items()})
+
+
+def base_check(runs: dict) -> list:
+    """Lines saying, for the final return and the mean evaluation, whether uniform's mean over seeds lies within
+    sb3's 95% bootstrap interval (rliable, over seeds) or above it."""
+    if "uniform" not in runs or "sb3" not in runs:
+        return ["base check: needs both `uniform` and `sb3` runs"]
+    lines = []
+    for i, name in enumerate(("final return", "mean evaluation return")):
+        ours = float(np.mean(list(scores(runs["uniform"])[i].values())))
+        _, low, high, n = per_env_intervals({("cell", "sb3"): scores(runs["sb3"])[i]})[("cell", "sb3")]
+        verdict = "within" if low <= ours <= high else "above" if ours > high else "BELOW"
+        lines.append(f"base check, {name}: uniform {ours:.1f} is {verdict} sb3's 95% interval [{low:.1f}, {high:.1f}] "
+                     f"({n} seeds)")
+    return lines
+
+
+def plot(cell: str, runs: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for mode, curves in runs.items():
+        length = min(len(c) for c in curves.values())
+        steps = np.array([s for s, _ in next(iter(curves.values()))[:length]])
+        values = np.array([[v for _, v in c[:length]] for c in curves.values()])
+        mean, low, high = curve_interval(values)
+        ax.plot(steps, mean, label=f"{mode} ({len(curves)} seeds)")
+        ax.fill_between(steps, low, high, alpha=0.2)
+    ax.set(title=cell, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def report(folders: list, out: Path) -> str:
+    lines = []
+    for folder in folders:
+        runs = load_cell(folder)
+        lines += [f"## {folder.name}", "", "| mode | seeds | final return, mean ± std | every seed | mean evaluation return, "
+                  "mean ± std | every seed |", "|---|---|---|---|---|---|"]
+        for mode, curves in runs.items():
+            final, mean = scores(curves)
+            row = f"| {mode} | {len(curves)} |"
+            for by_seed in (final, mean):
+                values = list(by_seed.values())
+                row += f" {np.mean(values):.1f} ± {np.std(values):.1f} | " + ", ".join(
+                    f"{v:.0f} ({s})" for s, v in sorted(by_seed.items())) + " |"
+            lines.append(row)
+        lines += [""] + base_check(runs) + [""]
+        if runs:
+            plot(folder.name, runs, out.with_name(f"{folder.name}_curves.png"))
+            lines += [f"![{folder.name}]({folder.name}_curves.png)", ""]
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cells", type=Path, nargs="+", required=True, help="a sweep's cell folders")
+    parser.add_argument("--out", type=Path, required=True, help="the markdown report")
+    args = parser.parse_args()
+    missing = [str(f) for f in args.cells if not (f / "records").is_dir()]
+    if missing:
+        parser.error(f"no records/ in {missing}")
+    text = report(args.cells, args.out)
+    args.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
