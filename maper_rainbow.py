@@ -645,7 +645,7 @@ if __name__ == "__main__":
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
 
     def save_checkpoint(global_step: int, path: str = checkpoint_path):
-        """Everything the loop needs to go on after agent step `global_step` (README: Checkpoints)."""
+        """Everything the loop needs to go on after agent step `global_step` (docs/usage.md: Checkpoints)."""
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
                              global_step=global_step, updates=updates, train_seconds=train_seconds,
@@ -664,7 +664,7 @@ if __name__ == "__main__":
 
     start_time, learning_start_time, learning_start_step = time.time(), None, 0
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
-        frame, info = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # README: Checkpoints
+        frame, info = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
     else:
         frame, info = env.reset(seed=args.seed)
     lives = info.get("lives", 0)

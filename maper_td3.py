@@ -469,7 +469,7 @@ if __name__ == "__main__":
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
 
     def save_checkpoint(iteration: int, path: str = checkpoint_path):
-        """Everything the loop needs to go on after `iteration` (README: Checkpoints)."""
+        """Everything the loop needs to go on after `iteration` (docs/usage.md: Checkpoints)."""
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_td3.py", args=asdict(args), run_name=run_name, iteration=iteration,
                              global_step=iteration * args.num_envs,
@@ -492,7 +492,7 @@ if __name__ == "__main__":
 
     start_time, learning_start_time, learning_start_step = time.time(), None, 0
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
-        obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], generators)  # README: Checkpoints
+        obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
     else:
         obs, _ = envs.reset(seed=args.seed)
     global_step, iteration = start_iteration * args.num_envs, start_iteration
