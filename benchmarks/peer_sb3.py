@@ -36,21 +36,17 @@ episode i of every evaluation from reset(seed=seed + 10,000 + i) of a separate, 
 import argparse
 import json
 import os
-import platform
 import shlex
-import socket
-import subprocess
 import sys
 import time
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
+from run import environment, git_commit  # benchmarks/run.py, beside this file: the same provenance
 
-ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "stable-baselines3")
 
 
@@ -78,25 +74,6 @@ def evaluate(model, env, episodes: int, seed: int) -> float:
             done = terminated or truncated
         returns.append(total)
     return float(np.mean(returns))
-
-
-def environment() -> dict:
-    """Where the run ran, as run.py's records give it."""
-    def installed(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
-
-    return dict(python=platform.python_version(), packages={name: installed(name) for name in PACKAGES},
-                host=socket.gethostname(), platform=platform.platform(), cpus=os.cpu_count(), device="cpu")
-
-
-def git_commit() -> str:
-    def git(*a):
-        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    commit = git("rev-parse", "HEAD") or "unknown"
-    return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results") else "")
 
 
 def run_one(args, seed: int, command: str, commit: str) -> dict:
@@ -139,7 +116,7 @@ def run_one(args, seed: int, command: str, commit: str) -> dict:
     sps = (args.total_timesteps - learning[1]) / (end - learning[0]) if learning else None
     stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))  # noqa: E731
     return dict(env_id=args.env_id, mode="sb3", seed=seed, command=command, commit=commit.removesuffix("+dirty"),
-                dirty=commit.endswith("+dirty"), **environment(), start=stamp(start), end=stamp(end), returncode=0,
+                dirty=commit.endswith("+dirty"), **environment(PACKAGES), start=stamp(start), end=stamp(end), returncode=0,
                 status="finished", failure=None, resumed_from=None, attempts=1, wall_s=end - start, sps=sps,
                 gps=sps, curve=callback.curve, train_returns=callback.train_returns, learning={},
                 sb3_settings={k: repr(v) for k, v in args_sb3.items()})

@@ -276,7 +276,7 @@ def git_commit() -> str:
 PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "mujoco", "ale-py", "tyro")
 
 
-def environment() -> dict:
+def environment(packages: tuple = PACKAGES) -> dict:
     """Where the runs ran: versions of python and of the packages the scripts use, host, CPU, device."""
     from importlib.metadata import PackageNotFoundError, version
 
@@ -287,7 +287,7 @@ def environment() -> dict:
             return None
 
     cuda = torch.cuda.is_available()
-    return dict(python=platform.python_version(), packages={name: installed(name) for name in PACKAGES},
+    return dict(python=platform.python_version(), packages={name: installed(name) for name in packages},
                 host=socket.gethostname(), platform=platform.platform(), cpus=os.cpu_count(),
                 device=torch.cuda.get_device_name(0) if cuda else "cpu")
 
