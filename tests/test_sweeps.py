@@ -118,7 +118,7 @@ def sweep_processes(out) -> list:
     return found
 
 
-STOPPED_STEPS = 2500  # far more than the run gets to before the driver is stopped (at its first checkpoint, step 100)
+STOPPED_STEPS = 2500  # far more than the run gets to before the driver is stopped, just after its first checkpoint (100)
 
 
 @pytest.mark.parametrize("stop", ["SIGTERM to the driver", "Ctrl-C to the process group"])
@@ -126,11 +126,14 @@ def test_a_stopped_sweep_stops_its_runs_and_the_reissued_sweep_finishes_them(tmp
     extra = FLAGS + " --checkpoint-frequency 100 --save-buffer"
     driver = subprocess.Popen(command(tmp_path, "--retries", "2", steps=STOPPED_STEPS, extra=extra), cwd=ROOT,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    checkpoint = tmp_path / "runs" / NAME / "maper_sac.pt"
-    wait_for(checkpoint.exists)
-    # a second driver on the same folder is refused while the first is alive
+    # a second driver on the same folder is refused while the first is alive (the lock file names its holder once
+    # it is locked); this while the first one's run starts, so that the run is stopped soon after its checkpoint
+    lock = tmp_path / ".run.lock"
+    wait_for(lambda: lock.exists() and lock.read_text().startswith("run.py"))
     second = sweep(tmp_path, check=False, steps=STOPPED_STEPS, extra=extra)
     assert second.returncode == 1 and "another run.py is running a sweep into" in second.stderr, second.stderr
+    checkpoint = tmp_path / "runs" / NAME / "maper_sac.pt"
+    wait_for(checkpoint.exists)
     if stop == "SIGTERM to the driver":
         driver.send_signal(signal.SIGTERM)
     else:  # what a terminal sends: SIGINT to the driver and its run at once
