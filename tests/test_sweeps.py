@@ -154,14 +154,18 @@ def test_a_stopped_sweep_stops_its_runs_and_the_reissued_sweep_finishes_them(tmp
     assert finished["returncode"] == 0 and finished["resumed_from"] == step and finished["status"] == "finished"
 
 
-def test_a_cluster_job_that_times_out_is_retried_from_its_checkpoint(tmp_path):
+def test_a_cluster_job_that_times_out_is_retried_from_its_checkpoint(tmp_path, monkeypatch):
     """submitit's local executor, the Slurm backend without Slurm: each job has 1 minute; 50 s before that the
-    job's run is told to checkpoint and stop; the sweep retries it from there, and writes its report."""
+    job's run is told to checkpoint and stop; the sweep retries it from there, and writes its report. The first
+    attempt is slowed (sitecustomize: 50 ms a priority update, 20 s for the run) so that it cannot finish in time."""
+    monkeypatch.setenv("PYTHONPATH", f"{ROOT / 'tests' / 'diverge'}{os.pathsep}{ROOT}")
+    monkeypatch.setenv("SLOW_MARKER", str(tmp_path / "slowed"))
     extra = FLAGS + " --checkpoint-frequency 100 --save-buffer --eval-episodes 0"
     result = sweep(tmp_path, "--backend", "slurm", "--slurm-cluster", "local", "--cpus-per-run", "1", "--slurm-time",
                    "1", "--signal-delay", "50", "--retries", "20", steps=4000, extra=extra, check=False)
     done = record(tmp_path)
     assert done["returncode"] == 0 and done["status"] == "finished", (result.stdout[-2000:], result.stderr[-2000:])
+    assert (tmp_path / "slowed").exists()  # the slow first attempt has ended
     assert done["attempts"] >= 2 and done["resumed_from"] > 0  # it timed out at least once, and went on
     assert "attempt 2" in (tmp_path / "logs" / f"{NAME}.log").read_text()
     assert "stopped by SIGTERM" in (tmp_path / "logs" / f"{NAME}.log").read_text()

@@ -1,18 +1,31 @@
-"""Loaded at start-up by a test's runs (PYTHONPATH): the critic "diverges" once. When the buffer first holds
-DIVERGE_AT_STEP transitions, one batch of priorities turns NaN (the script refuses them and stops), and the file
-DIVERGE_MARKER is written, so that the retry, resumed from an earlier checkpoint, does not diverge again."""
+"""Loaded at start-up by a test's runs (PYTHONPATH): a run that misbehaves once, for tests of run.py's retries.
 
+DIVERGE_AT_STEP: when the buffer first holds that many transitions, one batch of priorities turns NaN (the
+script refuses them and stops), and the file DIVERGE_MARKER is written, so that the retry, resumed from an
+earlier checkpoint, does not diverge again.
+SLOW_MARKER: until that file exists, every priority update sleeps 50 ms, so the run cannot finish within a short
+cluster time limit; the file is written when the slow process exits, so the retry runs at full speed.
+"""
+
+import atexit
 import os
+import time
 
-if os.environ.get("DIVERGE_AT_STEP"):
+if os.environ.get("DIVERGE_AT_STEP") or os.environ.get("SLOW_MARKER"):
     import common
 
     update = common.ReplayBuffer.update_priorities
+    slow = bool(os.environ.get("SLOW_MARKER")) and not os.path.exists(os.environ["SLOW_MARKER"])
+    if slow:
+        atexit.register(lambda: open(os.environ["SLOW_MARKER"], "w").close())
 
     def update_priorities(self, indices, sigma):
-        if self.size >= int(os.environ["DIVERGE_AT_STEP"]) and not os.path.exists(os.environ["DIVERGE_MARKER"]):
+        at = os.environ.get("DIVERGE_AT_STEP")
+        if at and self.size >= int(at) and not os.path.exists(os.environ["DIVERGE_MARKER"]):
             open(os.environ["DIVERGE_MARKER"], "w").close()
             sigma = sigma * float("nan")
+        if slow:
+            time.sleep(0.05)
         update(self, indices, sigma)
 
     common.ReplayBuffer.update_priorities = update_priorities
