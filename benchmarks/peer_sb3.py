@@ -35,7 +35,6 @@ episode i of every evaluation from reset(seed=seed + 10,000 + i) of a separate, 
 
 import argparse
 import json
-import os
 import shlex
 import sys
 import time
@@ -45,7 +44,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
-from run import environment, git_commit  # benchmarks/run.py, beside this file: the same provenance
+from run import environment, git_commit, stamp, write_atomically  # benchmarks/run.py: the same provenance and records
 
 PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "stable-baselines3")
 
@@ -114,7 +113,6 @@ def run_one(args, seed: int, command: str, commit: str) -> dict:
     end = time.time()
     learning = callback.learning_start
     sps = (args.total_timesteps - learning[1]) / (end - learning[0]) if learning else None
-    stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))  # noqa: E731
     return dict(env_id=args.env_id, mode="sb3", seed=seed, command=command, commit=commit.removesuffix("+dirty"),
                 dirty=commit.endswith("+dirty"), **environment(PACKAGES), start=stamp(start), end=stamp(end), returncode=0,
                 status="finished", failure=None, resumed_from=None, attempts=1, wall_s=end - start, sps=sps,
@@ -163,12 +161,7 @@ def main():
                 print(f"seed {seed}: done already ({path})", flush=True)
                 continue
         record = run_one(args, seed, command, commit)
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "w") as f:
-            f.write(json.dumps(record))
-            f.flush()
-            os.fsync(f.fileno())
-        tmp.replace(path)
+        write_atomically(path, json.dumps(record))
         print(f"seed {seed}: final evaluation {record['curve'][-1][1]:.1f} after {record['wall_s']:.0f} s -> {path}",
               flush=True)
 
