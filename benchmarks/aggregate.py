@@ -3,7 +3,8 @@ the edge of the statistical precipice") ask for them, computed with their `rliab
 
   per env and mode   the mean final score over seeds with a 95% bootstrap interval (over seeds)
   across envs        IQM and mean of normalised scores with 95% stratified-bootstrap intervals, and the
-                     probability that one mode improves on another
+                     probability that one mode improves on another; with a `maper` mode, each mode's mean
+                     score over maper's, the paper's Table C.3 (its published row beside, with --table-c3)
   profile.png        the performance profile: the fraction of runs above each normalised score
 
 Scores are normalised per env by given reference scores (Atari: (score - random) / (human - random),
@@ -26,6 +27,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from scores import SCORES, TABLE_C3  # benchmarks/scores.py, beside this file
 
 REPS = 10_000  # bootstrap replications (rliable's default is 50,000; 10,000 moves a 95% bound by < 1% here)
 # rliable 1.2 hands arch a RandomState, which arch 7 deprecates in favour of a Generator: same numbers
@@ -141,6 +143,18 @@ def improvement(matrices: dict, x: str, y: str, seed: int = 0) -> tuple:
     return float(np.ravel(point["p"])[0]), float(low), float(high)
 
 
+def relative(matrices: dict, x: str, to: str = "maper", seed: int = 0) -> tuple:
+    """Table C.3's view: mode x's mean normalised score over all runs and envs divided by mode `to`'s, with its
+    95% stratified-bootstrap interval (point, low, high). The paper divides by MaPER's score per domain; we
+    divide normalised scores, since raw returns of different envs (and negative ones) do not divide."""
+    from rliable import library as rly
+
+    point, interval = rly.get_interval_estimates({"r": (matrices[x], matrices[to])}, lambda a, b: a.mean() / b.mean(),
+                                                 reps=2_000, random_state=np.random.RandomState(seed))
+    low, high = np.ravel(interval["r"])
+    return float(np.ravel(point["r"])[0]), float(low), float(high)
+
+
 def plot_profile(matrices: dict, path: Path, xlabel: str):
     import matplotlib
 
@@ -161,8 +175,9 @@ def plot_profile(matrices: dict, path: Path, xlabel: str):
     fig.savefig(path, dpi=120)
 
 
-def report(scores: dict, envs: list, modes: list, reference: dict | None, label: str) -> tuple:
-    """Markdown tables of the per-env intervals and the aggregates, and the score matrices."""
+def report(scores: dict, envs: list, modes: list, reference: dict | None, label: str, published: dict | None = None) -> tuple:
+    """Markdown tables of the per-env intervals and the aggregates, and the score matrices; with a `maper` mode,
+    every mode relative to it (Table C.3's view), beside `published`, a row of TABLE_C3, when given."""
     normalise = normaliser(scores, reference)
     per_env = per_env_intervals(scores)
     lines = [f"| env | mode | runs | mean score [95% CI] | {label} of the mean |", "|---|---|---|---|---|"]
@@ -183,6 +198,13 @@ def report(scores: dict, envs: list, modes: list, reference: dict | None, label:
             for y in ordered[i + 1:]:
                 p, lo, hi = improvement(matrices, x, y)
                 lines.append(f"\nP({x} > {y}) = {p:.3f} [{lo:.3f}, {hi:.3f}]")
+        if "maper" in matrices:
+            lines += ["", "Each mode's mean score over maper's (the paper's Table C.3 divides by MaPER's score the same "
+                      "way; 95% stratified-bootstrap intervals):", "", "| mode | over maper | Table C.3 |", "|---|---|---|"]
+            for mode in ordered:
+                p, lo, hi = relative(matrices, mode)
+                paper = (published or {}).get(mode)
+                lines.append(f"| {mode} | {p:.3f} [{lo:.3f}, {hi:.3f}] | {'' if paper is None else f'{paper:.2f}'} |")
     return "\n".join(lines) + "\n", matrices
 
 
@@ -199,6 +221,8 @@ def main():
                              "under its learning curve)")
     parser.add_argument("--cells", action="store_true",
                         help="each --results folder is one cell of a sweep: its folder name stands for the env")
+    parser.add_argument("--table-c3", choices=sorted(TABLE_C3), default=None,
+                        help="the row of the paper's Table C.3 to print beside each mode's score over maper's")
     parser.add_argument("--envs", nargs="+", default=None, help="only these envs (default: every env found)")
     parser.add_argument("--out", type=Path, default=None,
                         help="the markdown report (default: aggregate.md in the folder; needed with several folders)")
@@ -217,8 +241,6 @@ def main():
     modes = sorted({mode for _, mode in scores})
     reference, label = None, "min-max normalised"
     if args.reference == "atari":
-        from scores import SCORES  # benchmarks/scores.py, beside this file
-
         reference = {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
         label = "human-normalised"
     if args.reference_file:
@@ -226,7 +248,7 @@ def main():
         label = f"normalised by {args.reference_file.name}"
     if args.score == "mean":
         label += ", mean over the run's evaluations"
-    text, matrices = report(scores, envs, modes, reference, label)
+    text, matrices = report(scores, envs, modes, reference, label, TABLE_C3.get(args.table_c3))
     out = args.out or args.results[0] / "aggregate.md"
     out.write_text(text)
     if matrices:

@@ -24,3 +24,11 @@ RL_ZOO_1M = {  # (algorithm, env id): (mean, std)
     ("sac", "Walker2DBulletEnv-v0"): (2292, 14), ("td3", "Walker2DBulletEnv-v0"): (2214, 231),
     ("sac", "AntBulletEnv-v0"): (3073, 175), ("td3", "AntBulletEnv-v0"): (3300, 55),
 }
+
+# MaPER's Table C.3 (the paper, Appendix C): each replay scheme's "holistic performance" per domain, normalised
+# by MaPER's (1.00). "RANDOM" there is uniform replay, our mode `uniform`; N/A entries are left out.
+TABLE_C3 = {
+    "mfrl-continuous": {"maper": 1.00, "uniform": 0.68, "per": 0.27, "lfiw": 0.68},  # SAC and TD3
+    "mfrl-discrete": {"maper": 1.00, "per": 0.75},  # Rainbow
+    "mbrl-continuous": {"maper": 1.00, "uniform": 0.80},  # MBPO
+}

@@ -49,6 +49,17 @@ def test_aggregates_against_hand_computation():
     assert mean == 5.0 and 0.0 <= low <= 5.0 <= high <= 10.0 and runs == 2
 
 
+def test_table_c3_divides_each_modes_mean_score_by_maper_and_prints_the_published_row():
+    matrices = aggregate.score_matrices(SCORES, aggregate.normaliser(SCORES, None), ["A", "B"], ["x", "y"])
+    point, low, high = aggregate.relative(matrices, "x", to="y")
+    assert point == 0.25  # x's mean 0.25 (above) over y's 1.0
+    assert 0.0 <= low <= 0.25 <= high <= 0.5  # y is 1 in every resample, x's mean stays in [0, 0.5]
+    scores = {(env, "maper" if mode == "y" else "uniform"): runs for (env, mode), runs in SCORES.items()}
+    text, _ = aggregate.report(scores, ["A", "B"], ["maper", "uniform"], None, "min-max", {"maper": 1.0, "uniform": 0.68})
+    assert "| uniform | 0.250 [" in text and text.rstrip().endswith("| 0.68 |")
+    assert "| maper | 1.000 [1.000, 1.000] | 1.00 |" in text
+
+
 def test_only_seeds_that_every_env_has_enter_the_aggregates():
     scores = {**SCORES, ("A", "x"): {1: 0.0, 2: 10.0, 3: 4.0}}  # seed 3 has no result on B
     matrices = aggregate.score_matrices(scores, aggregate.normaliser(scores, None), ["A", "B"], ["x"])
