@@ -49,8 +49,8 @@ def read_records(out: Path) -> dict:
     runs = defaultdict(list)
     for path in sorted((out / "records").glob("*.json")):
         record = json.loads(path.read_text())
-        if record.get("returncode") != 0:
-            continue
+        if record.get("returncode") != 0 or not record.get("learning"):
+            continue  # a failed run, or a peer's (peer_sb3.py's `sb3`), which logs no learning signals
         series = dict(record.get("learning", {}), **{"eval/episodic_return": record["curve"]})
         runs[record["mode"]].append({tag: (np.array([s for s, _ in points]), np.array([v for _, v in points], float))
                                      for tag, points in series.items() if points})

@@ -161,6 +161,8 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
             record = dict(mode=mode, seed=seed, returncode=0, curve=[[200, 100.0 * seed], [400, 100.0 * seed]],
                           learning=learning)
             (tmp_path / "records" / f"Env-v0__{mode}__{seed}.json").write_text(json.dumps(record))
+    peer = dict(mode="sb3", seed=1, returncode=0, curve=[[200, 50.0], [400, 60.0]])  # no learning signals: no row
+    (tmp_path / "records" / "Env-v0__sb3__1.json").write_text(json.dumps(peer))
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "figure1.py"), "--out", str(tmp_path),
                              "--smooth", "1", "--at", "200", "400", "--warmup", "100", "--from-records"],
                             capture_output=True, text=True, timeout=300)

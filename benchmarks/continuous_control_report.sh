@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The continuous-control sweep's report, from the records in its cell folders (benchmarks/continuous_control.sh
+# and continuous_control_sb3.sh write them): per cell, cells.md with every mode's curve, final and mean
+# evaluation return per seed and the base check against sb3; over the cells, aggregate_final.md and
+# aggregate_mean.md (rliable: IQM, mean, P(X > Y), each mode over maper beside Table C.3), scores normalised by
+# reference.json; per cell, figure1.md/png (Figure 1's TD error and Q estimate minus return, per mode).
+# Usage: benchmarks/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PYTHON=${PYTHON:-python}
+OUT=${OUT:-benchmarks/results/cc150k}
+CELLS=("$OUT/td3_hopper" "$OUT/td3_halfcheetah" "$OUT/sac_hopper")
+"$PYTHON" benchmarks/cells.py --cells "${CELLS[@]}" --out "$OUT/cells.md" > /dev/null
+for score in final mean; do
+  "$PYTHON" benchmarks/aggregate.py --results "${CELLS[@]}" --cells --score "$score" --table-c3 mfrl-continuous \
+    --reference-file "$OUT/reference.json" --out "$OUT/aggregate_$score.md" > /dev/null
+done
+for cell in "${CELLS[@]}"; do
+  "$PYTHON" benchmarks/figure1.py --out "$cell" --from-records > /dev/null
+done
+echo "wrote $OUT/cells.md, $OUT/aggregate_final.md, $OUT/aggregate_mean.md and $OUT/{cell}/figure1.md"
