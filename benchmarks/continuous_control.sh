@@ -6,11 +6,14 @@
 # cells before the next mode. benchmarks/run.py skips a run whose record (same command) exists, so the
 # same command picks a stopped sweep up where it stopped. One run at a time, one thread: the other core
 # stays free. Usage: benchmarks/continuous_control.sh [seeds...]   (default: 1 2 3 4 5)
+# ONLY="td3_hopper td3_halfcheetah" runs just those cells: two instances on disjoint cells fill two cores
+# (each cell folder takes one driver at a time; the TD3 pair and the SAC cell cost about the same per seed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}
 OUT=${OUT:-benchmarks/results/cc150k}
 SEEDS=("${@:-1 2 3 4 5}")
+ONLY=${ONLY:-}
 CELLS=("maper_td3.py HopperBulletEnv-v0 td3_hopper"
        "maper_td3.py HalfCheetahBulletEnv-v0 td3_halfcheetah"
        "maper_sac.py HopperBulletEnv-v0 sac_hopper")
@@ -18,6 +21,7 @@ for seed in ${SEEDS[*]}; do
   for mode in uniform per maper; do
     for cell in "${CELLS[@]}"; do
       read -r script env_id folder <<<"$cell"
+      [[ -z "$ONLY" || " $ONLY " == *" $folder "* ]] || continue
       "$PYTHON" benchmarks/run.py --script "$script" --env-ids "$env_id" --modes "$mode" --seeds "$seed" \
         --total-timesteps 150000 --workers 1 --cpus-per-run 1 --out "$OUT/$folder" \
         --extra="--checkpoint-frequency 25000 --save-buffer"
