@@ -199,8 +199,8 @@ def report(scores: dict, envs: list, modes: list, reference: dict | None, label:
                 p, lo, hi = improvement(matrices, x, y)
                 lines.append(f"\nP({x} > {y}) = {p:.3f} [{lo:.3f}, {hi:.3f}]")
         if "maper" in matrices:
-            lines += ["", "Each mode's mean score over maper's (the paper's Table C.3 divides by MaPER's score the same "
-                      "way; 95% stratified-bootstrap intervals):", "", "| mode | over maper | Table C.3 |", "|---|---|---|"]
+            lines += ["", "Each mode's mean normalised score over maper's (Table C.3 divides each method's performance by "
+                      "MaPER's; 95% stratified-bootstrap intervals):", "", "| mode | over maper | Table C.3 |", "|---|---|---|"]
             for mode in ordered:
                 p, lo, hi = relative(matrices, mode)
                 paper = (published or {}).get(mode)
