@@ -131,28 +131,29 @@ def aggregates(matrices: dict, seed: int = 0) -> dict:
                    for i, name in enumerate(funcs)} for mode in matrices}
 
 
+def paired(matrices: dict, x: str, y: str, statistic, seed: int = 0) -> tuple:
+    """statistic(x's matrix, y's matrix), with its 95% stratified-bootstrap interval (point, low, high)."""
+    from rliable import library as rly
+
+    point, interval = rly.get_interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, reps=2_000,
+                                                 random_state=np.random.RandomState(seed))
+    low, high = np.ravel(interval["xy"])
+    return float(np.ravel(point["xy"])[0]), float(low), float(high)
+
+
 def improvement(matrices: dict, x: str, y: str, seed: int = 0) -> tuple:
     """P(X > Y): the probability that a run of mode x scores above a run of mode y on a random env, with
     its 95% stratified-bootstrap interval (point, low, high)."""
-    from rliable import library as rly
     from rliable import metrics
 
-    point, interval = rly.get_interval_estimates({"p": (matrices[x], matrices[y])}, metrics.probability_of_improvement,
-                                                 reps=2_000, random_state=np.random.RandomState(seed))
-    low, high = np.ravel(interval["p"])
-    return float(np.ravel(point["p"])[0]), float(low), float(high)
+    return paired(matrices, x, y, metrics.probability_of_improvement, seed)
 
 
 def relative(matrices: dict, x: str, to: str = "maper", seed: int = 0) -> tuple:
     """Table C.3's view: mode x's mean normalised score over all runs and envs divided by mode `to`'s, with its
     95% stratified-bootstrap interval (point, low, high). The paper divides by MaPER's score per domain; we
     divide normalised scores, since raw returns of different envs (and negative ones) do not divide."""
-    from rliable import library as rly
-
-    point, interval = rly.get_interval_estimates({"r": (matrices[x], matrices[to])}, lambda a, b: a.mean() / b.mean(),
-                                                 reps=2_000, random_state=np.random.RandomState(seed))
-    low, high = np.ravel(interval["r"])
-    return float(np.ravel(point["r"])[0]), float(low), float(high)
+    return paired(matrices, x, to, lambda a, b: a.mean() / b.mean(), seed)
 
 
 def plot_profile(matrices: dict, path: Path, xlabel: str):
