@@ -46,7 +46,7 @@ def base_check(runs: dict) -> list:
         _, low, high, n = per_env_intervals({("cell", "sb3"): scores(runs["sb3"])[i]})[("cell", "sb3")]
         verdict = "within" if low <= ours <= high else "above" if ours > high else "BELOW"
         lines.append(f"base check, {name}: uniform {ours:.1f} is {verdict} sb3's 95% interval [{low:.1f}, {high:.1f}] "
-                     f"({n} seeds)")
+                     f"({n} seed{'s' * (n != 1)})")
     return lines
 
 
@@ -62,7 +62,7 @@ def plot(cell: str, runs: dict, path: Path) -> None:
         steps = np.array([s for s, _ in next(iter(curves.values()))[:length]])
         values = np.array([[v for _, v in c[:length]] for c in curves.values()])
         mean, low, high = curve_interval(values)
-        ax.plot(steps, mean, label=f"{mode} ({len(curves)} seeds)")
+        ax.plot(steps, mean, label=f"{mode} ({len(curves)} seed{'s' * (len(curves) != 1)})")
         ax.fill_between(steps, low, high, alpha=0.2)
     ax.set(title=cell, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
     ax.legend(fontsize=8)
