@@ -1,8 +1,9 @@
 """Per-cell report of a sweep whose cells are folders (the continuous-control sweep: td3_hopper, ...): for each
 cell, every mode's evaluation curve with its 95% interval over seeds on one plot (Stable-Baselines3's `sb3`
 records among them), a table of the final return and the mean evaluation return (the area under the curve over
-its length) per mode, every seed, and the base check: is our plain agent (`uniform`) within the peer's (`sb3`)
-95% bootstrap interval of the mean, or above it?
+its length) per mode, every seed, the wall-clock time of a run (what a run costs: the mean over the runs that
+were not resumed, since a resumed run's `wall_s` is its last attempt's), and the base check: is our plain agent
+(`uniform`) within the peer's (`sb3`) 95% bootstrap interval of the mean, or above it?
 
   python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k/td3_halfcheetah \
       benchmarks/results/cc150k/sac_hopper --out benchmarks/results/cc150k/cells.md
@@ -28,6 +29,17 @@ def load_cell(folder: Path) -> dict:
         if record.get("returncode") == 0 and record.get("curve"):
             runs.setdefault(record["mode"], {})[int(record["seed"])] = [tuple(p) for p in record["curve"]]
     return dict(sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0])))
+
+
+def costs(folder: Path) -> dict:
+    """{mode: [wall-clock minutes]} of the cell's finished runs made in one attempt (a resumed run's record
+    holds its last attempt's time only)."""
+    minutes = {}
+    for path in sorted((folder / "records").glob("*.json")):
+        record = json.loads(path.read_text())
+        if record.get("returncode") == 0 and record.get("wall_s") and not record.get("resumed_from"):
+            minutes.setdefault(record["mode"], []).append(record["wall_s"] / 60)
+    return minutes
 
 
 def scores(curves: dict) -> tuple:
@@ -74,9 +86,9 @@ def plot(cell: str, runs: dict, path: Path) -> None:
 def report(folders: list, out: Path) -> str:
     lines = []
     for folder in folders:
-        runs = load_cell(folder)
+        runs, minutes = load_cell(folder), costs(folder)
         lines += [f"## {folder.name}", "", "| mode | seeds | final return, mean ± std | every seed | mean evaluation return, "
-                  "mean ± std | every seed |", "|---|---|---|---|---|---|"]
+                  "mean ± std | every seed | wall-clock per run, min (runs) |", "|---|---|---|---|---|---|---|"]
         for mode, curves in runs.items():
             final, mean = scores(curves)
             row = f"| {mode} | {len(curves)} |"
@@ -84,7 +96,8 @@ def report(folders: list, out: Path) -> str:
                 values = list(by_seed.values())
                 row += f" {np.mean(values):.1f} ± {np.std(values):.1f} | " + ", ".join(
                     f"{v:.0f} ({s})" for s, v in sorted(by_seed.items())) + " |"
-            lines.append(row)
+            cost = minutes.get(mode, [])
+            lines.append(row + (f" {np.mean(cost):.0f} ({len(cost)}) |" if cost else " n/a |"))
         lines += [""] + base_check(runs) + [""]
         if runs:
             plot(folder.name, runs, out.with_name(f"{folder.name}_curves.png"))

@@ -380,16 +380,21 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     curves = {("sb3", 1): [[10, 100.0], [20, 100.0]], ("sb3", 2): [[10, 200.0], [20, 200.0]],
               ("sb3", 3): [[10, 300.0], [20, 300.0]], ("uniform", 1): [[10, 600.0], [20, 40.0]],
               ("uniform", 2): [[10, 600.0], [20, 60.0]], ("per", 1): [[10, 1.0], [20, 2.0]]}
+    # wall-clock: uniform's runs took 10 and 20 min; sb3's seed 3 was resumed, so its time is its last attempt's
+    # and is left out of the cost; per's record has none
+    wall = {("uniform", 1): 600, ("uniform", 2): 1200, ("sb3", 1): 1800, ("sb3", 2): 2400, ("sb3", 3): 60}
     for (mode, seed), curve in curves.items():
-        record = dict(env_id="HopperBulletEnv-v0", mode=mode, seed=seed, returncode=0, curve=curve)
+        record = dict(env_id="HopperBulletEnv-v0", mode=mode, seed=seed, returncode=0, curve=curve,
+                      resumed_from=10 if (mode, seed) == ("sb3", 3) else None, wall_s=wall.get((mode, seed)))
         (cell / "records" / f"HopperBulletEnv-v0__{mode}__{seed}.json").write_text(json.dumps(record))
-    failed = dict(env_id="HopperBulletEnv-v0", mode="maper", seed=1, returncode=1, curve=[[10, 9.0]])
+    failed = dict(env_id="HopperBulletEnv-v0", mode="maper", seed=1, returncode=1, curve=[[10, 9.0]], wall_s=6000)
     (cell / "records" / "HopperBulletEnv-v0__maper__1.json").write_text(json.dumps(failed))
     text = cells.report([cell], tmp_path / "cells.md")
     rows = [line for line in text.splitlines() if line.startswith("| ") and "mode" not in line]
-    assert rows == ["| sb3 | 3 | 200.0 ± 81.6 | 100 (1), 200 (2), 300 (3) | 200.0 ± 81.6 | 100 (1), 200 (2), 300 (3) |",
-                    "| uniform | 2 | 50.0 ± 10.0 | 40 (1), 60 (2) | 325.0 ± 5.0 | 320 (1), 330 (2) |",
-                    "| per | 1 | 2.0 ± 0.0 | 2 (1) | 1.5 ± 0.0 | 2 (1) |"]  # peer first, failed runs left out
+    assert rows == ["| sb3 | 3 | 200.0 ± 81.6 | 100 (1), 200 (2), 300 (3) | 200.0 ± 81.6 | 100 (1), 200 (2), 300 (3) "
+                    "| 35 (2) |",
+                    "| uniform | 2 | 50.0 ± 10.0 | 40 (1), 60 (2) | 325.0 ± 5.0 | 320 (1), 330 (2) | 15 (2) |",
+                    "| per | 1 | 2.0 ± 0.0 | 2 (1) | 1.5 ± 0.0 | 2 (1) | n/a |"]  # peer first, failed runs left out
     # sb3's 95% bootstrap interval of the mean over 3 seeds: [100, 300] (all three resampled from one seed has
     # probability 1/27 > 2.5%): 50 is below it, 325 above it
     assert "base check, final return: uniform 50.0 is BELOW sb3's 95% interval [100.0, 300.0] (3 seeds)" in text
