@@ -2,6 +2,7 @@
 (benchmarks/requirements-sb3.txt, ../venv-sb3 beside the repository); without it these tests are skipped."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -34,3 +35,18 @@ def test_sb3_runs_are_recorded_as_one_more_mode_with_our_evaluations(tmp_path, a
     refused = subprocess.run([*command[:-2], "--eval-episodes", "3", "--out", str(tmp_path)], cwd=ROOT,
                              capture_output=True, text=True, timeout=600)
     assert refused.returncode != 0 and "was made with another command" in refused.stderr
+
+
+def test_our_td3_updates_and_sb3s_give_the_same_weights_from_the_same_start_and_batches():
+    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id", "HopperBulletEnv-v0",
+               "--bursts", "2"]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    bursts = [line for line in result.stdout.splitlines() if line.startswith("burst ")]
+    gaps = [[float(x) for x in re.findall(r"\d\.\de[-+]\d\d", line)] for line in bursts]
+    assert len(gaps) == 2 and all(len(g) == 6 for g in gaps), result.stdout
+    # Adam moves a weight by up to lr = 1e-3 a step: 128 steps apart, a wrong line (the actor on the odd steps,
+    # another gamma) leaves gaps of 1e-3 to 3e-2; float rounding alone leaves ~1e-7
+    assert max(max(g) for g in gaps) < 1e-5, result.stdout
+    refused = subprocess.run([*command[:3], "Pendulum-v1"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "not in [-1, 1]" in refused.stderr
