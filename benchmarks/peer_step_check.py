@@ -1,7 +1,8 @@
 """Do our TD3 updates and Stable-Baselines3's compute the same thing? From the same weights, on the same batches
 and the same target-policy noise, run `--bursts` bursts of 64 gradient steps (critic every step, actor and
 targets every second one) in SB3's own `TD3.train` and in ours (maper_td3.py's critic_errors, loss, Adam and
-soft_update, in the loop's order), and print how far the weights have moved apart. A base-check miss that
+soft_update, in the loop's order), and print how far the weights have moved apart; then evaluate SB3's actor
+both ways (maper_td3.py's evaluate, and peer_sb3.py's through SB3's predict) from the same start states. A base-check miss that
 survives this is not the update's math: it is what the runs' random draws make of it.
 
   ../venv-sb3/bin/python benchmarks/peer_step_check.py --env-id HopperBulletEnv-v0 --bursts 4
@@ -19,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
-from peer_sb3 import settings
+from peer_sb3 import evaluate, settings
 from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
@@ -48,6 +49,7 @@ def main():
     parser.add_argument("--env-id", default="HopperBulletEnv-v0")
     parser.add_argument("--bursts", type=int, default=4, help="bursts of 64 gradient steps")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=3, help="then both evaluations of SB3's final actor")
     args = parser.parse_args()
     torch.set_num_threads(1)
     kwargs = settings("td3")
@@ -113,6 +115,14 @@ def main():
         scale = max(p.abs().max().item() for p in sb3.critic.parameters())
         print(f"burst {burst + 1}: actor {gaps[0]:.1e}, critics {gaps[1]:.1e} {gaps[2]:.1e}, targets "
               f"{gaps[3]:.1e} {gaps[4]:.1e} {gaps[5]:.1e} (largest critic weight {scale:.2f})")
+
+    # the evaluation: SB3's actor evaluated by peer_sb3.py (SB3's predict) and, its weights in ours, by maper_td3.py
+    actor.net.load_state_dict(sb3.actor.mu.state_dict())
+    eval_env = gym.make(args.env_id)
+    ours = maper_td3.evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, 10_000, "cpu", kwargs["gamma"])["returns"]
+    theirs = evaluate(sb3, eval_env, args.eval_episodes, 10_000)
+    print(f"evaluation of SB3's actor, {args.eval_episodes} episodes from reset(seed=10,000 + i): by maper_td3.py "
+          f"{np.mean(ours):.4f}, by peer_sb3.py (SB3's predict) {theirs:.4f}")
 
 
 if __name__ == "__main__":

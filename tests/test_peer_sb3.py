@@ -48,5 +48,10 @@ def test_our_td3_updates_and_sb3s_give_the_same_weights_from_the_same_start_and_
     # Adam moves a weight by up to lr = 1e-3 a step: 128 steps apart, a wrong line (the actor on the odd steps,
     # another gamma) leaves gaps of 1e-3 to 3e-2; float rounding alone leaves ~1e-7
     assert max(max(g) for g in gaps) < 1e-5, result.stdout
+    # SB3's actor evaluated both ways from the same start states: the same up to SB3's rescaling of its action
+    # to the bounds (<= 1e-7, amplified by the episode: 0.07% measured); starts one seed off move it by 2%
+    found = re.search(r"by maper_td3\.py (\S+), by peer_sb3\.py \(SB3's predict\) (\S+)", result.stdout)
+    ours, theirs = map(float, found.groups())
+    assert abs(ours - theirs) < 0.005 * abs(theirs), result.stdout
     refused = subprocess.run([*command[:3], "Pendulum-v1"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert refused.returncode != 0 and "not in [-1, 1]" in refused.stderr
