@@ -2,8 +2,8 @@
 and the same target-policy noise, run `--bursts` bursts of 64 gradient steps (critic every step, actor and
 targets every second one) in SB3's own `TD3.train` and in ours (maper_td3.py's critic_errors, loss, Adam and
 soft_update, in the loop's order), and print how far the weights have moved apart; then evaluate SB3's actor
-both ways (maper_td3.py's evaluate, and peer_sb3.py's through SB3's predict) from the same start states. A base-check miss that
-survives this is not the update's math: it is what the runs' random draws make of it.
+both ways (maper_td3.py's evaluate, and peer_sb3.py's through SB3's predict) from the same start states. When
+both agree, a base-check miss is neither in the update's math nor in the evaluation.
 
   ../venv-sb3/bin/python benchmarks/peer_step_check.py --env-id HopperBulletEnv-v0 --bursts 4
 
@@ -66,11 +66,10 @@ def main():
     hidden = kwargs["policy_kwargs"]["net_arch"]
     actor, actor_target = (maper_td3.Actor(obs_dim, env.action_space, hidden) for _ in range(2))
     qf1, qf2, qf1_target, qf2_target = (maper_td3.MaCN(obs_dim, action_dim, hidden, False, False) for _ in range(4))
-    for ours, theirs in [(actor, sb3.actor.mu), (actor_target, sb3.actor_target.mu), (qf1, sb3.critic.qf0),
-                         (qf2, sb3.critic.qf1), (qf1_target, sb3.critic_target.qf0), (qf2_target, sb3.critic_target.qf1)]:
-        ours.net.load_state_dict({k: v for k, v in theirs.state_dict().items()})
     pairs = [(actor, sb3.actor.mu), (qf1, sb3.critic.qf0), (qf2, sb3.critic.qf1), (actor_target, sb3.actor_target.mu),
              (qf1_target, sb3.critic_target.qf0), (qf2_target, sb3.critic_target.qf1)]
+    for ours, theirs in pairs:
+        ours.net.load_state_dict(theirs.state_dict())
     q_optimizer = torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=kwargs["learning_rate"], fused=True)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=kwargs["learning_rate"], fused=True)
     online_params = [*actor.parameters(), *qf1.parameters(), *qf2.parameters()]
