@@ -21,25 +21,20 @@ from aggregate import curve_interval, per_env_intervals
 ORDER = ("sb3", "uniform", "per", "maper")  # the peer, then ours from the plain agent up; other modes after
 
 
-def load_cell(folder: Path) -> dict:
-    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs."""
-    runs = {}
+def load_cell(folder: Path) -> tuple:
+    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs, and {mode: [wall-clock minutes]} of
+    those made in one attempt (a resumed run's record holds its last attempt's time only)."""
+    runs, minutes = {}, {}
     for path in sorted((folder / "records").glob("*.json")):
         record = json.loads(path.read_text())
-        if record.get("returncode") == 0 and record.get("curve"):
+        if record.get("returncode") != 0:
+            continue
+        if record.get("curve"):
             runs.setdefault(record["mode"], {})[int(record["seed"])] = [tuple(p) for p in record["curve"]]
-    return dict(sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0])))
-
-
-def costs(folder: Path) -> dict:
-    """{mode: [wall-clock minutes]} of the cell's finished runs made in one attempt (a resumed run's record
-    holds its last attempt's time only)."""
-    minutes = {}
-    for path in sorted((folder / "records").glob("*.json")):
-        record = json.loads(path.read_text())
-        if record.get("returncode") == 0 and record.get("wall_s") and not record.get("resumed_from"):
+        if record.get("wall_s") and not record.get("resumed_from"):
             minutes.setdefault(record["mode"], []).append(record["wall_s"] / 60)
-    return minutes
+    order = sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0]))
+    return dict(order), minutes
 
 
 def scores(curves: dict) -> tuple:
@@ -86,7 +81,7 @@ def plot(cell: str, runs: dict, path: Path) -> None:
 def report(folders: list, out: Path) -> str:
     lines = []
     for folder in folders:
-        runs, minutes = load_cell(folder), costs(folder)
+        runs, minutes = load_cell(folder)
         lines += [f"## {folder.name}", "", "| mode | seeds | final return, mean ± std | every seed | mean evaluation return, "
                   "mean ± std | every seed | wall-clock per run, min (runs) |", "|---|---|---|---|---|---|---|"]
         for mode, curves in runs.items():
