@@ -400,3 +400,19 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     assert "base check, final return: uniform 50.0 is BELOW sb3's 95% interval [100.0, 300.0] (3 seeds)" in text
     assert "base check, mean evaluation return: uniform 325.0 is above sb3's 95% interval [100.0, 300.0]" in text
     assert (tmp_path / "td3_hopper_curves.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("script, mode", [("maper_td3.py", ["--replay", "maper", "--model-heads", "both"]),
+                                          ("maper_sac.py", ["--replay", "uniform", "--model-heads", "none"])])
+def test_a_checkpoint_evaluated_again_gives_its_runs_last_evaluation_episode_by_episode(tmp_path, script, mode):
+    from helpers import SMOKE, scalars
+
+    import evaluate_checkpoint
+
+    smoke = list(SMOKE)
+    smoke[smoke.index("--eval-episodes") + 1] = "2"
+    run_script(script, tmp_path, *smoke, *mode, "--seed", "3", "--run-name", "r", "--save-model")
+    logged = scalars(tmp_path / "runs" / "r")["eval/episodic_return"][-1]
+    result = evaluate_checkpoint.evaluate_checkpoint(str(tmp_path / "runs" / "r" / script.replace(".py", ".pt")), 2)
+    assert result["step"] == 600 and len(result["returns"]) == 2
+    assert np.mean(result["returns"]) == pytest.approx(logged, rel=1e-6)
