@@ -55,3 +55,22 @@ def test_our_td3_updates_and_sb3s_give_the_same_weights_from_the_same_start_and_
     assert abs(ours - theirs) < 0.005 * abs(theirs), result.stdout
     refused = subprocess.run([*command[:3], "Pendulum-v1"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert refused.returncode != 0 and "not in [-1, 1]" in refused.stderr
+
+
+def step_check_gaps(*flags) -> tuple:
+    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id", "HopperBulletEnv-v0",
+               "--eval-episodes", "1", *flags]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    bursts = [line for line in result.stdout.splitlines() if line.startswith("burst ")]
+    return [[float(x) for x in re.findall(r"\d\.\de[-+]\d\d", line)] for line in bursts], result.stdout
+
+
+def test_our_sac_update_is_sb3s_in_float64_once_it_takes_sb3s_two_loss_forms():
+    # with SB3's critic-loss halving and its log(alpha) temperature loss on our side, 64 steps in float64 leave
+    # rounding alone (~1e-15; a wrong line, e.g. the max of the twin targets, leaves 1e-3 and more)
+    gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--double", "--sb3-losses")
+    assert len(gaps) == 1 and len(gaps[0]) == 6 and max(gaps[0]) < 1e-12, out
+    # our own losses, as maper_sac.py has them: the two forms are differences the check sees (1e-3 after 64 steps)
+    gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--double")
+    assert max(gaps[0]) > 1e-4 and gaps[0][-1] > 1e-5, out  # the last: log alpha
