@@ -39,15 +39,15 @@ def test_sb3_runs_are_recorded_as_one_more_mode_with_our_evaluations(tmp_path, a
 
 def test_our_td3_updates_and_sb3s_give_the_same_weights_from_the_same_start_and_batches():
     command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id", "HopperBulletEnv-v0",
-               "--bursts", "2"]
+               "--bursts", "2", "--double"]
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     bursts = [line for line in result.stdout.splitlines() if line.startswith("burst ")]
     gaps = [[float(x) for x in re.findall(r"\d\.\de[-+]\d\d", line)] for line in bursts]
     assert len(gaps) == 2 and all(len(g) == 6 for g in gaps), result.stdout
     # Adam moves a weight by up to lr = 1e-3 a step: 128 steps apart, a wrong line (the actor on the odd steps,
-    # another gamma) leaves gaps of 1e-3 to 3e-2; float rounding alone leaves ~1e-7
-    assert max(max(g) for g in gaps) < 1e-5, result.stdout
+    # another gamma) leaves gaps of 1e-3 to 3e-2; float64 rounding alone leaves ~1e-15 (float32's: ~1e-7)
+    assert max(max(g) for g in gaps) < 1e-12, result.stdout
     # SB3's actor evaluated both ways from the same start states: the same up to SB3's rescaling of its action
     # to the bounds (<= 1e-7, amplified by the episode: 0.07% measured); starts one seed off move it by 2%
     found = re.search(r"by maper_td3\.py (\S+), by peer_sb3\.py \(SB3's predict\) (\S+)", result.stdout)
