@@ -10,8 +10,8 @@ When both agree, a base-check miss is neither in the update's math nor in the ev
   ../venv-sb3/bin/python benchmarks/peer_step_check.py --algo sac --bursts 4 --double --sb3-losses
 
 TD3: critic every step, actor and targets every second one, the same target-policy noise. SAC: SB3's actor is
-given our log-std squashing (tanh into [-5, 2] in place of its clip to [-20, 2], which only moves a log-std
-outside [-5, 2]) so that the two policies are one function, and both sides get the same normal draws for the
+given our log-std (tanh of the layer's output rescaled into [-5, 2], where SB3 takes the output itself, clipped
+to [-20, 2]: two functions of the same weights), so that the two policies are one function, and both sides get the same normal draws for the
 action at s and at s' (SB3 draws them in the other order). Two differences are left, in the losses: SB3's
 critic loss is half the sum of the twins' mean squared errors, ours the sum (the same under Adam but for its eps),
 and SB3's temperature loss (SAC's authors') is -log(alpha) * (log pi + target), ours CleanRL's
@@ -139,8 +139,8 @@ def td3_check(args, env, kwargs, data, indices, bursts_done):
 
 
 class SquashedLogStd(torch.nn.Module):
-    """maper_sac.py's log-std: tanh of the output rescaled into [LOG_STD_MIN, LOG_STD_MAX] (SB3 then clips it to
-    [-20, 2], which leaves it as it is)."""
+    """maper_sac.py's log-std: tanh of the output rescaled into [LOG_STD_MIN, LOG_STD_MAX] (SB3's clip to [-20, 2]
+    after it then leaves it as it is)."""
 
     def forward(self, x):
         return maper_sac.LOG_STD_MIN + 0.5 * (maper_sac.LOG_STD_MAX - maper_sac.LOG_STD_MIN) * (torch.tanh(x) + 1)
