@@ -11,10 +11,10 @@ When both agree, a base-check miss is neither in the update's math nor in the ev
 
 TD3: critic every step, actor and targets every second one, the same target-policy noise. SAC: SB3's actor is
 given our log-std (tanh of the layer's output rescaled into [-5, 2], where SB3 takes the output itself, clipped
-to [-20, 2]: two functions of the same weights), so that the two policies are one function, and both sides get the same normal draws for the
-action at s and at s' (SB3 draws them in the other order). Two differences are left, in the losses: SB3's
-critic loss is half the sum of the twins' mean squared errors, ours the sum (the same under Adam but for its eps),
-and SB3's temperature loss (SAC's authors') is -log(alpha) * (log pi + target), ours CleanRL's
+to [-20, 2]: two functions of the same weights), so that the two policies are one function, and both sides get
+the same normal draws for the action at s and at s' (SB3 draws them in the other order). Two differences are left, in the losses: SB3's
+critic loss is half the sum of the twins' mean squared errors, ours the sum (the same under Adam but for its
+eps), and SB3's temperature loss (SAC's authors') is -log(alpha) * (log pi + target), ours CleanRL's
 -alpha * (log pi + target), gradients a factor alpha apart. --sb3-losses puts SB3's two forms on our side, to see
 whether anything else differs. --double runs both sides in float64: float32 rounding alone grows (SAC's policy
 amplifies it, to 1e-3 within ~100 steps on Hopper), float64's stays near 1e-15, so a gap that is still there
@@ -93,7 +93,8 @@ def batch_of(data, i) -> Batch:
 def td3_check(args, env, kwargs, data, indices, bursts_done):
     """TD3: SB3's mu.{0,2,4} and qf{0,1}.{0,2,4} are our net.{0,2,4}; the target-policy noise is the same
     because both sides draw one normal per step from torch's generator, seeded alike per burst."""
-    obs_dim, action_dim, hidden = env.observation_space.shape[0], env.action_space.shape[0], kwargs["policy_kwargs"]["net_arch"]
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    hidden = kwargs["policy_kwargs"]["net_arch"]
     sb3 = TD3("MlpPolicy", env, seed=args.seed, device="cpu", **kwargs)
     sb3.set_logger(configure(None, []))  # train() logs; learn() would have set this up
     actor, actor_target = (maper_td3.Actor(obs_dim, env.action_space, hidden) for _ in range(2))
@@ -160,7 +161,8 @@ def sac_check(args, env, kwargs, data, indices, bursts_done):
     first, we last: each step's losses use the temperature from before it on both sides), the critic's target
     with the action at s', the critics' step, the actor's loss on the stepped critics, the actor's step, the
     targets."""
-    obs_dim, action_dim, hidden = env.observation_space.shape[0], env.action_space.shape[0], kwargs["policy_kwargs"]["net_arch"]
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    hidden = kwargs["policy_kwargs"]["net_arch"]
     sb3 = SAC("MlpPolicy", env, seed=args.seed, device="cpu", **kwargs)
     sb3.set_logger(configure(None, []))
     sb3.actor.log_std = torch.nn.Sequential(sb3.actor.log_std, SquashedLogStd())  # the same parameters, our squash
@@ -180,7 +182,8 @@ def sac_check(args, env, kwargs, data, indices, bursts_done):
     q_optimizer = torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=lr, fused=True)
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=lr, fused=True)
     alpha_optimizer = torch.optim.Adam([log_alpha], lr=lr, fused=True)
-    online_params, target_params = [*qf1.parameters(), *qf2.parameters()], [*qf1_target.parameters(), *qf2_target.parameters()]
+    online_params = [*qf1.parameters(), *qf2.parameters()]
+    target_params = [*qf1_target.parameters(), *qf2_target.parameters()]
     alpha = log_alpha.exp().detach()
     feed(sb3, data, indices)
     steps, batch_size = kwargs["gradient_steps"], kwargs["batch_size"]
