@@ -21,6 +21,7 @@ named mode@folder), restricted with --envs to the envs they share, the report go
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import warnings
@@ -32,6 +33,19 @@ from scores import SCORES, TABLE_C3  # benchmarks/scores.py, beside this file
 REPS = 10_000  # bootstrap replications (rliable's default is 50,000; 10,000 moves a 95% bound by < 1% here)
 # rliable 1.2 hands arch a RandomState, which arch 7 deprecates in favour of a Generator: same numbers
 warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
+
+
+@contextlib.contextmanager
+def numpy_seed(seed: int):
+    """rliable 1.2's stratified bootstraps draw their resamples from numpy's global generator (np.random.choice in
+    update_indices), whatever random_state says: seeded here for each estimate, so that the same scores give the
+    same intervals in every run of a report, and the global state restored after."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
 
 
 def load_scores(results: Path, score: str = "final") -> dict:
@@ -92,8 +106,9 @@ def per_env_intervals(scores: dict, seed: int = 0) -> dict:
     out = {}
     for key, by_seed in scores.items():
         x = np.array(list(by_seed.values()), float)[:, None]  # (runs, 1 task)
-        point, interval = rly.get_interval_estimates({"m": x}, lambda s: np.array([s.mean()]), reps=REPS,
-                                                     random_state=np.random.RandomState(seed))
+        with numpy_seed(seed):
+            point, interval = rly.get_interval_estimates({"m": x}, lambda s: np.array([s.mean()]), reps=REPS,
+                                                         random_state=np.random.RandomState(seed))
         out[key] = (float(point["m"][0]), float(interval["m"][0, 0]), float(interval["m"][1, 0]), len(x))
     return out
 
@@ -104,8 +119,9 @@ def curve_interval(values: np.ndarray, reps: int = 2_000, seed: int = 0) -> tupl
     from rliable import library as rly
 
     x = np.asarray(values, float)[:, None, :]  # (runs, 1 task, steps)
-    point, interval = rly.get_interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps=reps,
-                                                 random_state=np.random.RandomState(seed))
+    with numpy_seed(seed):
+        point, interval = rly.get_interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps=reps,
+                                                     random_state=np.random.RandomState(seed))
     return point["c"], interval["c"][0], interval["c"][1]
 
 
@@ -125,8 +141,9 @@ def aggregates(matrices: dict, seed: int = 0) -> dict:
     from rliable import metrics
 
     funcs = {"IQM": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
-    point, interval = rly.get_interval_estimates(
-        matrices, lambda x: np.array([f(x) for f in funcs.values()]), reps=REPS, random_state=np.random.RandomState(seed))
+    with numpy_seed(seed):
+        point, interval = rly.get_interval_estimates(matrices, lambda x: np.array([f(x) for f in funcs.values()]),
+                                                     reps=REPS, random_state=np.random.RandomState(seed))
     return {mode: {name: (float(point[mode][i]), float(interval[mode][0, i]), float(interval[mode][1, i]))
                    for i, name in enumerate(funcs)} for mode in matrices}
 
@@ -135,8 +152,9 @@ def paired(matrices: dict, x: str, y: str, statistic, seed: int = 0) -> tuple:
     """statistic(x's matrix, y's matrix), with its 95% stratified-bootstrap interval (point, low, high)."""
     from rliable import library as rly
 
-    point, interval = rly.get_interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, reps=2_000,
-                                                 random_state=np.random.RandomState(seed))
+    with numpy_seed(seed):
+        point, interval = rly.get_interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, reps=2_000,
+                                                     random_state=np.random.RandomState(seed))
     low, high = np.ravel(interval["xy"])
     return float(np.ravel(point["xy"])[0]), float(low), float(high)
 
@@ -165,7 +183,8 @@ def plot_profile(matrices: dict, path: Path, xlabel: str):
 
     top = max(1.0, max(m.max() for m in matrices.values()))
     taus = np.linspace(min(0.0, min(m.min() for m in matrices.values())), top, 101)
-    profiles, intervals = rly.create_performance_profile(matrices, taus, reps=2_000)
+    with numpy_seed(0):
+        profiles, intervals = rly.create_performance_profile(matrices, taus, reps=2_000)
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for mode, profile in profiles.items():
         ax.plot(taus, profile, label=mode)

@@ -416,3 +416,21 @@ def test_a_checkpoint_evaluated_again_gives_its_runs_last_evaluation_episode_by_
     result = evaluate_checkpoint.evaluate_checkpoint(str(tmp_path / "runs" / "r" / script.replace(".py", ".pt")), 2)
     assert result["step"] == 600 and len(result["returns"]) == 2
     assert np.mean(result["returns"]) == pytest.approx(logged, rel=1e-6)
+
+
+def test_the_same_scores_give_the_same_intervals_in_every_call():
+    # rliable draws its resamples from numpy's global generator whatever random_state says; with 5 runs the
+    # bounds move from one unseeded call to the next (3 runs have too few distinct resamples to show it)
+    runs = np.array([[1627.0, 294.0, 2319.0, 2539.0, 2458.0], [1335.0, 1512.0, 1126.0, 1467.0, 1363.0]]).T
+    first = aggregate.curve_interval(runs)
+    np.random.seed(123)  # what a caller does to the global generator must not matter either
+    again = aggregate.curve_interval(runs)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    scores = {("cell", "uniform"): dict(enumerate(runs[:, 0]))}
+    assert aggregate.per_env_intervals(scores) == aggregate.per_env_intervals(scores)
+    matrices = {"x": runs[:, :1] / 2539, "y": runs[:, 1:] / 2539}
+    assert aggregate.aggregates(matrices) == aggregate.aggregates(matrices)
+    assert aggregate.improvement(matrices, "x", "y") == aggregate.improvement(matrices, "x", "y")
+    state = np.random.get_state()[1].copy()
+    aggregate.curve_interval(runs)
+    assert np.array_equal(np.random.get_state()[1], state)  # and the global generator is left as it was
