@@ -24,22 +24,19 @@ import argparse
 import contextlib
 import csv
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
 from scores import SCORES, TABLE_C3  # benchmarks/scores.py, beside this file
 
 REPS = 10_000  # bootstrap replications (rliable's default is 50,000; 10,000 moves a 95% bound by < 1% here)
-# rliable 1.2 hands arch a RandomState, which arch 7 deprecates in favour of a Generator: same numbers
-warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
 
 
 @contextlib.contextmanager
 def numpy_seed(seed: int):
     """rliable 1.2's stratified bootstraps draw their resamples from numpy's global generator (np.random.choice in
-    update_indices), whatever random_state says: seeded here for each estimate, so that the same scores give the
-    same intervals in every run of a report, and the global state restored after."""
+    update_indices) and ignore their random_state (so none is passed): seeded here for each estimate, so that the
+    same scores give the same intervals in every run of a report, and the global state restored after."""
     state = np.random.get_state()
     np.random.seed(seed)
     try:
@@ -107,8 +104,7 @@ def per_env_intervals(scores: dict, seed: int = 0) -> dict:
     for key, by_seed in scores.items():
         x = np.array(list(by_seed.values()), float)[:, None]  # (runs, 1 task)
         with numpy_seed(seed):
-            point, interval = rly.get_interval_estimates({"m": x}, lambda s: np.array([s.mean()]), reps=REPS,
-                                                         random_state=np.random.RandomState(seed))
+            point, interval = rly.get_interval_estimates({"m": x}, lambda s: np.array([s.mean()]), reps=REPS)
         out[key] = (float(point["m"][0]), float(interval["m"][0, 0]), float(interval["m"][1, 0]), len(x))
     return out
 
@@ -120,8 +116,7 @@ def curve_interval(values: np.ndarray, reps: int = 2_000, seed: int = 0) -> tupl
 
     x = np.asarray(values, float)[:, None, :]  # (runs, 1 task, steps)
     with numpy_seed(seed):
-        point, interval = rly.get_interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps=reps,
-                                                     random_state=np.random.RandomState(seed))
+        point, interval = rly.get_interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps=reps)
     return point["c"], interval["c"][0], interval["c"][1]
 
 
@@ -143,7 +138,7 @@ def aggregates(matrices: dict, seed: int = 0) -> dict:
     funcs = {"IQM": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
     with numpy_seed(seed):
         point, interval = rly.get_interval_estimates(matrices, lambda x: np.array([f(x) for f in funcs.values()]),
-                                                     reps=REPS, random_state=np.random.RandomState(seed))
+                                                     reps=REPS)
     return {mode: {name: (float(point[mode][i]), float(interval[mode][0, i]), float(interval[mode][1, i]))
                    for i, name in enumerate(funcs)} for mode in matrices}
 
@@ -153,8 +148,7 @@ def paired(matrices: dict, x: str, y: str, statistic, seed: int = 0) -> tuple:
     from rliable import library as rly
 
     with numpy_seed(seed):
-        point, interval = rly.get_interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, reps=2_000,
-                                                     random_state=np.random.RandomState(seed))
+        point, interval = rly.get_interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, reps=2_000)
     low, high = np.ravel(interval["xy"])
     return float(np.ravel(point["xy"])[0]), float(low), float(high)
 

@@ -37,40 +37,37 @@ def test_sb3_runs_are_recorded_as_one_more_mode_with_our_evaluations(tmp_path, a
     assert refused.returncode != 0 and "was made with another command" in refused.stderr
 
 
-def test_our_td3_updates_and_sb3s_give_the_same_weights_from_the_same_start_and_batches():
-    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id", "HopperBulletEnv-v0",
-               "--bursts", "2", "--double"]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr[-3000:]
-    bursts = [line for line in result.stdout.splitlines() if line.startswith("burst ")]
-    gaps = [[float(x) for x in re.findall(r"\d\.\de[-+]\d\d", line)] for line in bursts]
-    assert len(gaps) == 2 and all(len(g) == 6 for g in gaps), result.stdout
-    # Adam moves a weight by up to lr = 1e-3 a step: 128 steps apart, a wrong line (the actor on the odd steps,
-    # another gamma) leaves gaps of 1e-3 to 3e-2; float64 rounding alone leaves ~1e-15 (float32's: ~1e-7)
-    assert max(max(g) for g in gaps) < 1e-12, result.stdout
-    # SB3's actor evaluated both ways from the same start states: the same up to SB3's rescaling of its action
-    # to the bounds (<= 1e-7, amplified by the episode: 0.07% measured); starts one seed off move it by 2%
-    found = re.search(r"by maper_td3\.py (\S+), by peer_sb3\.py \(SB3's predict\) (\S+)", result.stdout)
-    ours, theirs = map(float, found.groups())
-    assert abs(ours - theirs) < 0.005 * abs(theirs), result.stdout
-    refused = subprocess.run([*command[:3], "Pendulum-v1"], cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert refused.returncode != 0 and "not in [-1, 1]" in refused.stderr
+STEP_CHECK = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id"]
 
 
-def step_check_gaps(*flags) -> tuple:
-    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id", "HopperBulletEnv-v0",
-               "--eval-episodes", "1", *flags]
-    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+def step_check_gaps(*flags, env_id="HopperBulletEnv-v0") -> tuple:
+    """benchmarks/peer_step_check.py's gaps after each burst (a list of numbers per burst), and its output."""
+    result = subprocess.run([*STEP_CHECK, env_id, *flags], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     bursts = [line for line in result.stdout.splitlines() if line.startswith("burst ")]
     return [[float(x) for x in re.findall(r"\d\.\de[-+]\d\d", line)] for line in bursts], result.stdout
 
 
+def test_our_td3_updates_and_sb3s_give_the_same_weights_from_the_same_start_and_batches():
+    gaps, out = step_check_gaps("--bursts", "2", "--double")
+    assert len(gaps) == 2 and all(len(g) == 6 for g in gaps), out
+    # Adam moves a weight by up to lr = 1e-3 a step: 128 steps apart, a wrong line (the actor on the odd steps,
+    # another gamma) leaves gaps of 1e-3 to 3e-2; float64 rounding alone leaves ~1e-15 (float32's: ~1e-7)
+    assert max(max(g) for g in gaps) < 1e-12, out
+    # SB3's actor evaluated both ways from the same start states: the same up to SB3's rescaling of its action
+    # to the bounds (<= 1e-7, amplified by the episode: 0.07% measured); starts one seed off move it by 2%
+    found = re.search(r"by maper_td3\.py (\S+), by peer_sb3\.py \(SB3's predict\) (\S+)", out)
+    ours, theirs = map(float, found.groups())
+    assert abs(ours - theirs) < 0.005 * abs(theirs), out
+    refused = subprocess.run([*STEP_CHECK, "Pendulum-v1"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "not in [-1, 1]" in refused.stderr
+
+
 def test_our_sac_update_is_sb3s_in_float64_once_it_takes_sb3s_two_loss_forms():
     # with SB3's critic-loss halving and its log(alpha) temperature loss on our side, 64 steps in float64 leave
     # rounding alone (~1e-15; a wrong line, e.g. the max of the twin targets, leaves 1e-3 and more)
-    gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--double", "--sb3-losses")
+    gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--eval-episodes", "1", "--double", "--sb3-losses")
     assert len(gaps) == 1 and len(gaps[0]) == 6 and max(gaps[0]) < 1e-12, out
     # our own losses, as maper_sac.py has them: the two forms are differences the check sees (1e-3 after 64 steps)
-    gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--double")
+    gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--eval-episodes", "1", "--double")
     assert max(gaps[0]) > 1e-4 and gaps[0][-1] > 1e-5, out  # the last: log alpha
