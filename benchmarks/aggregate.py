@@ -18,12 +18,17 @@ named mode@folder), restricted with --envs to the envs they share, the report go
 
   python benchmarks/aggregate.py --results benchmarks/results/atari100k_der_ls1600
       benchmarks/results/atari100k_paperhead --envs ALE/KungFuMaster-v5 --reference atari --out variants.md
+
+(--modes keeps a report to the modes it compares when its folders later gain others.) Every report starts
+with the command that wrote it; rerun on the same records, that command gives the same file.
 """
 
 import argparse
 import contextlib
 import csv
 import json
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -238,6 +243,10 @@ def main():
     parser.add_argument("--table-c3", choices=sorted(TABLE_C3), default=None,
                         help="the row of the paper's Table C.3 to print beside each mode's score over maper's")
     parser.add_argument("--envs", nargs="+", default=None, help="only these envs (default: every env found)")
+    parser.add_argument("--modes", nargs="+", default=None,
+                        help="only these modes, named as the report names them (mode@folder for a mode that several "
+                             "folders hold; default: every mode found), so that a report stays the same when its "
+                             "folders gain runs of other modes")
     parser.add_argument("--out", type=Path, default=None,
                         help="the markdown report (default: aggregate.md in the folder; needed with several folders)")
     args = parser.parse_args()
@@ -249,6 +258,11 @@ def main():
         if missing:
             parser.error(f"no finished runs of {missing} in {[str(f) for f in args.results]}")
         scores = {key: value for key, value in scores.items() if key[0] in args.envs}
+    if args.modes:
+        missing = sorted(set(args.modes) - {mode for _, mode in scores})
+        if missing:
+            parser.error(f"no finished runs of modes {missing} (found: {sorted({mode for _, mode in scores})})")
+        scores = {key: value for key, value in scores.items() if key[1] in args.modes}
     if not scores:
         parser.error(f"no finished runs in {[str(f) for f in args.results]}")
     envs = sorted({env for env, _ in scores})
@@ -264,7 +278,8 @@ def main():
         label += ", mean over the run's evaluations"
     text, matrices = report(scores, envs, modes, reference, label, TABLE_C3.get(args.table_c3))
     out = args.out or args.results[0] / "aggregate.md"
-    out.write_text(text)
+    # the report says what made it: the same command on the same records gives it again, byte for byte
+    out.write_text(f"`python benchmarks/aggregate.py {shlex.join(sys.argv[1:])}`\n\n" + text)
     if matrices:
         plot_profile(matrices, out.with_name(out.stem + "_profile.png") if args.out else out.parent / "profile.png",
                      label + " score τ")

@@ -320,6 +320,18 @@ def test_variants_in_several_folders_are_compared_on_the_envs_asked_for(tmp_path
     # min-max bounds over E's runs (0, 10): maper@base's mean 9 -> 0.9; F is left out, so every mode counts
     assert "| E | maper@base | 2 | 9.0 [" in text and "| 0.900 |" in text and "| F |" not in text
     assert "P(maper@base > maper@variant) = 1.000" in text and (tmp_path / "variants_profile.png").exists()
+    # --modes: only those modes, though the folders hold more; the report's first line is the command that made it
+    asked = ["--envs", "E", "--modes", "maper@base", "per", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", command + asked)
+    aggregate.main()
+    text = out.read_text()
+    assert text.splitlines()[0] == "`python benchmarks/aggregate.py " + " ".join(command[1:] + asked) + "`"
+    assert "| E | maper@base |" in text and "| E | per |" in text and "maper@variant" not in text
+    assert "P(maper@base > per) = 1.000" in text
+    monkeypatch.setattr(sys, "argv", command + ["--modes", "maper", "--out", str(out)])  # not a name the report uses
+    with pytest.raises(SystemExit):
+        aggregate.main()
+    assert "maper@base" in capsys.readouterr().err  # the error names the modes there are
 
 
 def test_the_rainbow_step_benchmark_clocks_each_phase_once_in_order():
