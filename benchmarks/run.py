@@ -411,10 +411,12 @@ def main():
         print(f"--rerun-changed: {len(changed)} runs made with another command will run again: {', '.join(changed)}")
 
     # a run's record: the results of a finished run (from an earlier invocation too)
-    old_times = {}  # folders from before records existed: wall-clock times from their results.csv
+    old_times, old_results = {}, set()  # folders from before records existed: what their results.csv holds
     if args.report_only and (out / "results.csv").exists():
         with open(out / "results.csv") as f:
-            old_times = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in csv.DictReader(f)}
+            rows = list(csv.DictReader(f))
+        old_times = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in rows}
+        old_results = {(r["env_id"], r["mode"], r["seed"]) for r in rows if r["returncode"] == "0"}
 
     def load_record(run):
         path = out / "records" / f"{run['name']}.json"
@@ -493,6 +495,10 @@ def main():
         return run
 
     done = [run for run in runs if load_record(run)]
+    lost = [run["name"] for run in runs if run not in done and (run["env_id"], run["mode"], str(run["seed"])) in old_results]
+    if lost:  # a folder whose runs were deleted (before records existed): its results.csv is all that is left of them
+        sys.exit(f"run.py: error: {out}/results.csv holds {len(lost)} finished runs that have neither a record nor a run "
+                 f"folder now ({', '.join(lost[:5])}); --report-only would drop them, so nothing was written")
     if not args.report_only:
         todo = [run for run in runs if run not in done]
         commit = git_commit()

@@ -5,6 +5,7 @@ import csv
 import json
 import os
 import platform
+import shutil
 import signal
 import subprocess
 import sys
@@ -107,6 +108,16 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     rows = (tmp_path / "results.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[1].startswith("Pendulum-v1,uniform,1,") and rows[2].startswith("Pendulum-v1,per,1,")
     assert rows[0].endswith(",commit,dirty") and head in rows[1] and head in rows[2]
+    # a report of a folder whose runs are gone but for results.csv (as before records existed) refuses to drop them
+    (tmp_path / "records" / "Pendulum-v1__per__1.json").unlink()
+    shutil.rmtree(tmp_path / "runs" / "Pendulum-v1__per__1")
+    before = {name: (tmp_path / name).read_bytes() for name in ("results.csv", "results.md")}
+    command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids", "Pendulum-v1",
+               "--modes", "uniform", "per", "--seeds", "1", "--total-timesteps", "300", "--out", str(tmp_path),
+               f"--extra={FLAGS} ", "--report-only"]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode != 0 and "Pendulum-v1__per__1" in result.stderr and "nothing was written" in result.stderr
+    assert {name: (tmp_path / name).read_bytes() for name in before} == before
 
 
 def test_a_run_that_died_is_resumed_from_its_checkpoint(tmp_path):
