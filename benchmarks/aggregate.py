@@ -136,16 +136,20 @@ def score_matrices(scores: dict, normalise, envs: list, modes: list) -> dict:
 
 
 def aggregates(matrices: dict, seed: int = 0) -> dict:
-    """{mode: {"IQM": (point, low, high), "mean": (...)}} with 95% stratified-bootstrap intervals."""
+    """{mode: {"IQM": (point, low, high), "mean": (...)}} with 95% stratified-bootstrap intervals. Each mode's
+    bootstrap is seeded on its own, so its interval does not depend on which other modes a report holds."""
     from rliable import library as rly
     from rliable import metrics
 
     funcs = {"IQM": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
-    with numpy_seed(seed):
-        point, interval = rly.get_interval_estimates(matrices, lambda x: np.array([f(x) for f in funcs.values()]),
-                                                     reps=REPS)
-    return {mode: {name: (float(point[mode][i]), float(interval[mode][0, i]), float(interval[mode][1, i]))
-                   for i, name in enumerate(funcs)} for mode in matrices}
+    out = {}
+    for mode, matrix in matrices.items():
+        with numpy_seed(seed):
+            point, interval = rly.get_interval_estimates({mode: matrix}, lambda x: np.array([f(x) for f in funcs.values()]),
+                                                         reps=REPS)
+        out[mode] = {name: (float(point[mode][i]), float(interval[mode][0, i]), float(interval[mode][1, i]))
+                     for i, name in enumerate(funcs)}
+    return out
 
 
 def paired(matrices: dict, x: str, y: str, statistic, seed: int = 0) -> tuple:

@@ -453,6 +453,7 @@ def test_the_same_scores_give_the_same_intervals_in_every_call():
     assert aggregate.per_env_intervals(scores) == aggregate.per_env_intervals(scores)
     matrices = {"x": runs[:, :1] / 2539, "y": runs[:, 1:] / 2539}
     assert aggregate.aggregates(matrices) == aggregate.aggregates(matrices)
+    assert aggregate.aggregates(matrices)["y"] == aggregate.aggregates({"y": matrices["y"]})["y"]  # whoever is beside it
     assert aggregate.improvement(matrices, "x", "y") == aggregate.improvement(matrices, "x", "y")
     state = np.random.get_state()[1].copy()
     aggregate.curve_interval(runs)
