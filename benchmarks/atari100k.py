@@ -114,7 +114,9 @@ def summary(args, rows: list) -> str:
             lines.append(f"| {game} | {mode} | {runs} | {mean:.1f} ± {np.std(values):.1f} [{low:.1f}, {high:.1f}] | "
                          f"{normalised(game, mean):.3f} | {der:.1f} ({normalised(game, der):.3f}) | {mean / der:.2f} | "
                          f"{speed[game, mode]:.2f} |")
-    matrices = aggregate.score_matrices(scores, aggregate.normaliser(scores, reference), envs, args.modes)
+    # the games in aggregate.py's order (sorted): a stratified bootstrap's draws follow the column order, so this
+    # report's intervals are then aggregate.py's for the same runs
+    matrices = aggregate.score_matrices(scores, aggregate.normaliser(scores, reference), sorted(envs), args.modes)
     if matrices:
         der_hns = np.array([normalised(g, SCORES[g][0]) for g in args.games])
         lines += ["", f"Across {len(envs)} games, human-normalised (95% stratified-bootstrap intervals over seeds; "

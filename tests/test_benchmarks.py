@@ -458,3 +458,29 @@ def test_the_same_scores_give_the_same_intervals_in_every_call():
     state = np.random.get_state()[1].copy()
     aggregate.curve_interval(runs)
     assert np.array_equal(np.random.get_state()[1], state)  # and the global generator is left as it was
+
+
+def test_the_atari_report_gives_aggregates_intervals_for_the_same_runs(tmp_path):
+    import argparse
+
+    import atari100k
+
+    rng = np.random.default_rng(0)
+    games = ["RoadRunner", "KungFuMaster", "Frostbite"]  # not in sorted order, as the Atari sweeps name them
+    (tmp_path / "records").mkdir()
+    rows = []
+    for game in games:
+        for mode in ("per", "maper"):
+            for seed in (1, 2, 3):
+                score = float(rng.uniform(0, 20_000))
+                (tmp_path / "records" / f"{game}__{mode}__{seed}.json").write_text(json.dumps(dict(
+                    env_id=f"ALE/{game}-v5", mode=mode, seed=seed, returncode=0, curve=[[100_000, score]])))
+                rows.append(dict(env_id=f"ALE/{game}-v5", mode=mode, seed=seed, gps=1.0))
+    text = atari100k.summary(argparse.Namespace(games=games, modes=["per", "maper"], out=tmp_path), rows)
+    scores = aggregate.load_scores(tmp_path)
+    reference = {f"ALE/{g}-v5": (random, human) for g, (_, random, human) in atari100k.SCORES.items()}
+    envs = sorted({env for env, _ in scores})
+    expected, _ = aggregate.report(scores, envs, ["maper", "per"], reference, "human-normalised")
+    for mode in ("per", "maper"):
+        line = next(x for x in expected.splitlines() if x.startswith(f"| {mode} | 3 | "))
+        assert line in text.splitlines()
