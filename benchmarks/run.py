@@ -416,7 +416,7 @@ def main():
         with open(out / "results.csv") as f:
             rows = list(csv.DictReader(f))
         old_times = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in rows}
-        old_results = {(r["env_id"], r["mode"], r["seed"]) for r in rows if r["returncode"] == "0"}
+        old_results = {(r["env_id"], r["mode"], r["seed"]) for r in rows if r.get("returncode", "0") == "0"}
 
     def load_record(run):
         path = out / "records" / f"{run['name']}.json"
