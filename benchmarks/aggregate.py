@@ -50,6 +50,19 @@ def numpy_seed(seed: int):
         np.random.set_state(state)
 
 
+def interval_estimates(score_dict: dict, statistic, reps: int = REPS, seed: int = 0) -> tuple:
+    """rliable's get_interval_estimates (95% stratified bootstrap) under numpy_seed(seed): (points, intervals)."""
+    from rliable import library as rly
+
+    with numpy_seed(seed):
+        return rly.get_interval_estimates(score_dict, statistic, reps=reps)
+
+
+def atari_reference() -> dict:
+    """{env_id: (random, human)} of benchmarks/scores.py, the bounds of the human-normalised score."""
+    return {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
+
+
 def load_scores(results: Path, score: str = "final") -> dict:
     """{(env_id, mode): {seed: score}} from the run records (or, for older folders, results.csv): the final
     evaluation return (score="final"), or the mean of every evaluation of the run (score="mean": the area
@@ -103,13 +116,10 @@ def normaliser(scores: dict, reference: dict | None):
 
 def per_env_intervals(scores: dict, seed: int = 0) -> dict:
     """{(env, mode): (mean, low, high, runs)}: the mean over seeds and its 95% percentile-bootstrap interval."""
-    from rliable import library as rly
-
     out = {}
     for key, by_seed in scores.items():
         x = np.array(list(by_seed.values()), float)[:, None]  # (runs, 1 task)
-        with numpy_seed(seed):
-            point, interval = rly.get_interval_estimates({"m": x}, lambda s: np.array([s.mean()]), reps=REPS)
+        point, interval = interval_estimates({"m": x}, lambda s: np.array([s.mean()]), seed=seed)
         out[key] = (float(point["m"][0]), float(interval["m"][0, 0]), float(interval["m"][1, 0]), len(x))
     return out
 
@@ -117,11 +127,8 @@ def per_env_intervals(scores: dict, seed: int = 0) -> dict:
 def curve_interval(values: np.ndarray, reps: int = 2_000, seed: int = 0) -> tuple:
     """A learning curve's mean over seeds at each step and its 95% percentile-bootstrap interval
     (rliable, resampling seeds). values: (seeds, steps). Returns mean, low, high, each (steps,)."""
-    from rliable import library as rly
-
     x = np.asarray(values, float)[:, None, :]  # (runs, 1 task, steps)
-    with numpy_seed(seed):
-        point, interval = rly.get_interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps=reps)
+    point, interval = interval_estimates({"c": x}, lambda s: s.mean(axis=(0, 1)), reps, seed)
     return point["c"], interval["c"][0], interval["c"][1]
 
 
@@ -138,15 +145,12 @@ def score_matrices(scores: dict, normalise, envs: list, modes: list) -> dict:
 def aggregates(matrices: dict, seed: int = 0) -> dict:
     """{mode: {"IQM": (point, low, high), "mean": (...)}} with 95% stratified-bootstrap intervals. Each mode's
     bootstrap is seeded on its own, so its interval does not depend on which other modes a report holds."""
-    from rliable import library as rly
     from rliable import metrics
 
     funcs = {"IQM": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
     out = {}
     for mode, matrix in matrices.items():
-        with numpy_seed(seed):
-            point, interval = rly.get_interval_estimates({mode: matrix}, lambda x: np.array([f(x) for f in funcs.values()]),
-                                                         reps=REPS)
+        point, interval = interval_estimates({mode: matrix}, lambda x: np.array([f(x) for f in funcs.values()]), seed=seed)
         out[mode] = {name: (float(point[mode][i]), float(interval[mode][0, i]), float(interval[mode][1, i]))
                      for i, name in enumerate(funcs)}
     return out
@@ -154,10 +158,7 @@ def aggregates(matrices: dict, seed: int = 0) -> dict:
 
 def paired(matrices: dict, x: str, y: str, statistic, seed: int = 0) -> tuple:
     """statistic(x's matrix, y's matrix), with its 95% stratified-bootstrap interval (point, low, high)."""
-    from rliable import library as rly
-
-    with numpy_seed(seed):
-        point, interval = rly.get_interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, reps=2_000)
+    point, interval = interval_estimates({"xy": (matrices[x], matrices[y])}, statistic, 2_000, seed)
     low, high = np.ravel(interval["xy"])
     return float(np.ravel(point["xy"])[0]), float(low), float(high)
 
@@ -273,7 +274,7 @@ def main():
     modes = sorted({mode for _, mode in scores})
     reference, label = None, "min-max normalised"
     if args.reference == "atari":
-        reference = {f"ALE/{game}-v5": (random, human) for game, (_, random, human) in SCORES.items()}
+        reference = atari_reference()
         label = "human-normalised"
     if args.reference_file:
         reference = {key: tuple(bounds) for key, bounds in json.loads(args.reference_file.read_text()).items()}

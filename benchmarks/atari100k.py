@@ -98,7 +98,7 @@ def summary(args, rows: list) -> str:
     envs = [f"ALE/{g}-v5" for g in args.games]
     scores = {key: by_seed for key, by_seed in aggregate.load_scores(args.out).items()
               if key[0] in envs and key[1] in args.modes}
-    reference = {f"ALE/{g}-v5": (random, human) for g, (_, random, human) in SCORES.items()}
+    reference = aggregate.atari_reference()
     per_env = aggregate.per_env_intervals(scores)
     lines = ["| game | mode | runs | mean score ± std [95% CI] | mean HNS | DER published (HNS) | mean / DER's | gradient steps/s |",
              "|---|---|---|---|---|---|---|---|"]

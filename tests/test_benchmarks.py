@@ -478,9 +478,8 @@ def test_the_atari_report_gives_aggregates_intervals_for_the_same_runs(tmp_path)
                 rows.append(dict(env_id=f"ALE/{game}-v5", mode=mode, seed=seed, gps=1.0))
     text = atari100k.summary(argparse.Namespace(games=games, modes=["per", "maper"], out=tmp_path), rows)
     scores = aggregate.load_scores(tmp_path)
-    reference = {f"ALE/{g}-v5": (random, human) for g, (_, random, human) in atari100k.SCORES.items()}
     envs = sorted({env for env, _ in scores})
-    expected, _ = aggregate.report(scores, envs, ["maper", "per"], reference, "human-normalised")
+    expected, _ = aggregate.report(scores, envs, ["maper", "per"], aggregate.atari_reference(), "human-normalised")
     for mode in ("per", "maper"):
         line = next(x for x in expected.splitlines() if x.startswith(f"| {mode} | 3 | "))
         assert line in text.splitlines()
