@@ -111,6 +111,9 @@ class Args:
     """initial importance-sampling exponent beta, Eq. (9), raised linearly to 1 over the run"""
     per_eps: float = 1e-6
     """added to every raw priority: p = (sigma + eps)^alpha"""
+    per_priority: Literal["abs", "squared"] = "abs"
+    """PER's raw priority sigma_i: |delta_Q| (Schaul et al.) or delta_Q^2, the paper's own code's PER and the power
+    of delta_Q in MaPER's Eq. (10) (docs/decisions.md); --replay per only"""
     is_weight_norm: Literal["buffer", "batch"] = "buffer"
     """importance weights, Eq. (9), divided by the whole buffer's largest (Schaul et al.) or the batch's"""
     lfiw_temperature: float = 5.0
@@ -162,6 +165,8 @@ def check_args(args: Args):
         fail(f"--per-beta must lie in [0, 1], got {args.per_beta}")
     if args.per_eps <= 0 or args.dwa_temperature <= 0:
         fail("--per-eps and --dwa-temperature must be positive")
+    if args.per_priority != "abs" and args.replay != "per":
+        fail(f"--per-priority {args.per_priority} is PER's priority; --replay {args.replay} does not use it")
     if args.replay == "lfiw" and not (args.lfiw_temperature > 0 and 1 <= args.lfiw_fast_size):
         fail(f"--lfiw-temperature must be > 0 and --lfiw-fast-size >= 1, got {args.lfiw_temperature}, "
              f"{args.lfiw_fast_size}")
@@ -323,11 +328,11 @@ def soft_update(target_params, online_params, tau: float) -> None:
     torch._foreach_lerp_(target_params, online_params, tau)
 
 
-def priorities(delta_q, squared, xi, replay: str):
+def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     """Raw priority sigma_i per sampled transition, averaged over the twin critics.
-    PER: |delta_Q| (Schaul et al.). MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
+    PER: |delta_Q| (Schaul et al.) or delta_Q^2. MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
     if replay == "per":
-        return delta_q.abs().mean(0)
+        return (delta_q.abs() if per_priority == "abs" else delta_q.square()).mean(0)
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
@@ -565,7 +570,8 @@ if __name__ == "__main__":
                         with torch.no_grad():
                             # Algorithm 1, line 9: new priorities of the sampled transitions
                             if rb.prioritized:
-                                rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay))
+                                sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority)
+                                rb.update_priorities(batch.indices, sigma)
                             loss_weights.add(component_losses)
                             window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
                                 torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),

@@ -73,6 +73,8 @@ MODES = {
     "per": "--replay per --model-heads none",
     "macn": "--replay uniform --model-heads both",
     "macn-per": "--replay per --model-heads both",
+    # PER with the squared TD error as its priority, as the paper's own SAC/TD3 code has it (SAC, TD3, MBPO)
+    "per-squared": "--replay per --model-heads none --per-priority squared",
     "maper": "--replay maper --model-heads both",
     "maper-reward": "--replay maper --model-heads reward",
     "maper-transition": "--replay maper --model-heads transition",

@@ -85,7 +85,8 @@ class Recorder:
     def on_priorities(self, rb, indices, sigma):
         ns, step = sys.modules["__main__"].__dict__, self.steps[-1]
         np.testing.assert_array_equal(indices, step["batch"].indices)  # the sampled slots
-        expected = ns["priorities"](step["delta_q"], step["squared"], step["xi"], ns["args"].replay)
+        expected = ns["priorities"](step["delta_q"], step["squared"], step["xi"], ns["args"].replay,
+                                    ns["args"].per_priority)
         torch.testing.assert_close(sigma, expected, **TOLERANCE)
         self.priority_updates += 1
 
@@ -157,14 +158,16 @@ def test_lfiw_weights_the_critic_by_the_ratio_network_before_its_step(tmp_path, 
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-@pytest.mark.parametrize("replay,heads,sharing", [("per", "none", "shared"), ("maper", "both", "shared"),
-                                                  ("maper", "both", "separate")])  # separate: Fig. 4(c)
+@pytest.mark.parametrize("replay,heads,sharing,priority", [("per", "none", "shared", "abs"),
+                                                           ("per", "none", "shared", "squared"),
+                                                           ("maper", "both", "shared", "abs"),
+                                                           ("maper", "both", "separate", "abs")])  # separate: Fig. 4(c)
 def test_every_gradient_step_stores_the_scripts_priorities_and_feeds_the_loss_weights(tmp_path, monkeypatch, script,
-                                                                                      replay, heads, sharing):
+                                                                                      replay, heads, sharing, priority):
     recorder = Recorder(script)
     install(monkeypatch, recorder)
     run_in_process(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--model-sharing", sharing,
-                   "--eval-episodes", "0", "--run-name", "r")
+                   "--per-priority", priority, "--eval-episodes", "0", "--run-name", "r")
     assert recorder.separate_model == (sharing == "separate")
     steps = 160  # SMOKE: 20 gradient steps at each of 8 bursts
     assert len(recorder.steps) == recorder.priority_updates == recorder.loss_additions == steps
@@ -326,7 +329,8 @@ class MBPORecorder:
 
     def on_priorities(self, pool_name, indices, sigma):
         ns, step = sys.modules["__main__"].__dict__, self.expected
-        expected = ns["priorities"](step["delta_q"], step["squared"], step["xi"], ns["args"].replay).numpy()
+        expected = ns["priorities"](step["delta_q"], step["squared"], step["xi"], ns["args"].replay,
+                                    ns["args"].per_priority).numpy()
         part = slice(0, step["n_real"]) if pool_name == "real" else slice(step["n_real"], None)
         np.testing.assert_array_equal(indices, step["batch"].indices[part])  # each pool gets its own slots back
         np.testing.assert_allclose(sigma, expected[part], rtol=1e-6)
@@ -364,13 +368,14 @@ def install_mbpo(monkeypatch, recorder: MBPORecorder):
     monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
 
 
-@pytest.mark.parametrize("replay,heads", [("per", "none"), ("maper", "both")])
+@pytest.mark.parametrize("replay,heads,priority", [("per", "none", "abs"), ("per", "none", "squared"),
+                                                  ("maper", "both", "abs")])
 def test_mbpo_stores_the_scripts_priorities_in_each_pool_and_feeds_the_loss_weights(tmp_path, monkeypatch, replay,
-                                                                                    heads):
+                                                                                    heads, priority):
     recorder = MBPORecorder()
     install_mbpo(monkeypatch, recorder)
     run_in_process("maper_mbpo.py", tmp_path, *MBPO_SMOKE, "--replay", replay, "--model-heads", heads, "--per-beta",
-                   "0.4", "--eval-episodes", "0", "--run-name", "m")
+                   "0.4", "--per-priority", priority, "--eval-episodes", "0", "--run-name", "m")
     assert recorder.loss_additions == 800 and recorder.priority_updates == 2 * 800  # both pools at every step
     events = scalars(tmp_path / "runs" / "m", with_steps=True)["charts/beta"]
     assert len(events) == 80 and all(beta == pytest.approx(0.4 + 0.6 * step / 600, rel=1e-6) for step, beta in events)

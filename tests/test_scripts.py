@@ -107,11 +107,24 @@ BAD_INPUT = [
     (["--env-id", "Pendulum-v1", "--replay", "maper", "--model-heads", "none"], "needs at least one model head"),
     (["--env-id", "Pendulum-v1", "--per-beta", "1.5"], "--per-beta must lie in [0, 1]"),
     (["--env-id", "Pendulum-v1", "--per-alpha", "-1"], "--per-alpha must be >= 0"),
+    (["--env-id", "Pendulum-v1", "--replay", "maper", "--per-priority", "squared"], "--replay maper does not use it"),
     (["--env-id", "Pendulum-v1", "--train-frequency", "3", "--num-envs", "2"], "multiple of --num-envs"),
     (["--env-id", "Pendulum-v1", "--total-timesteps", "1000", "--learning-starts", "1000"], "no gradient step would run"),
     (["--env-id", "Pendulum-v1", "--total-timesteps", "1000", "--learning-starts", "900", "--train-frequency", "128"],
      "no gradient step would run"),  # 896 is the last burst's step, before learning starts
 ]
+
+
+@pytest.mark.parametrize("script", [*SCRIPTS, "maper_mbpo.py"])
+def test_per_priority_is_the_absolute_or_squared_td_error_averaged_over_the_twins(script):
+    priorities = importlib.import_module(script[:-3]).priorities
+    delta_q = torch.tensor([[-1.5, 0.5, 2.0], [0.5, -0.5, 1.0]])  # twin x sample
+    squared = torch.stack([delta_q**2, torch.ones(2, 3), torch.full((2, 3), 4.0)])  # TD, reward, transition
+    xi = torch.tensor([1.0, 2.0, 0.5])
+    np.testing.assert_allclose(priorities(delta_q, squared, xi, "per").numpy(), [1.0, 0.5, 1.5])  # |dQ|
+    np.testing.assert_allclose(priorities(delta_q, squared, xi, "per", "squared").numpy(), [1.25, 0.25, 2.5])
+    # Eq. (10): the squared one is its TD part; here + 2 * 1 + 0.5 * 4
+    np.testing.assert_allclose(priorities(delta_q, squared, xi, "maper").numpy(), [5.25, 4.25, 6.5])
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
