@@ -112,7 +112,7 @@ class Args:
     per_eps: float = 1e-6
     """added to every raw priority: p = (sigma + eps)^alpha"""
     per_priority: Literal["abs", "squared"] = "abs"
-    """PER's raw priority sigma_i: |delta_Q| (Schaul et al.) or delta_Q^2, the paper's own code's PER and the power
+    """PER's raw priority sigma_i: |delta_Q| (Schaul et al.) or delta_Q^2, the paper's own SAC/TD3 code's PER, and the power
     of delta_Q in MaPER's Eq. (10) (docs/decisions.md); --replay per only"""
     is_weight_norm: Literal["buffer", "batch"] = "buffer"
     """importance weights, Eq. (9), divided by the whole buffer's largest (Schaul et al.) or the batch's"""
