@@ -108,8 +108,8 @@ class Args:
     per_eps: float = 1e-6
     """added to every raw priority: p = (sigma + eps)^alpha"""
     per_priority: Literal["abs", "squared"] = "abs"
-    """PER's raw priority sigma_i: |delta_Q| (Schaul et al.) or delta_Q^2, the paper's own SAC/TD3 code's PER, and the power
-    of delta_Q in MaPER's Eq. (10) (docs/decisions.md); --replay per only"""
+    """PER's raw priority sigma_i: |delta_Q| (Schaul et al.) or delta_Q^2, the paper's own SAC/TD3 code's PER
+    and the power of delta_Q in MaPER's Eq. (10) (docs/decisions.md); --replay per only"""
     is_weight_norm: Literal["buffer", "batch"] = "buffer"
     """importance weights, Eq. (9), divided by the whole buffer's largest (Schaul et al.) or the batch's"""
     lfiw_temperature: float = 5.0
@@ -356,9 +356,10 @@ def soft_update(target_params, online_params, tau: float) -> None:
 
 def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     """Raw priority sigma_i per sampled transition, averaged over the twin critics.
-    PER: |delta_Q| (Schaul et al.) or delta_Q^2. MaPER, Eq. (10): sum_k xi_k * squared error of component k."""
+    PER: |delta_Q| (Schaul et al.) or delta_Q^2, Eq. (10)'s TD part alone. MaPER, Eq. (10): sum_k xi_k * squared
+    error of component k."""
     if replay == "per":
-        return (delta_q.abs() if per_priority == "abs" else delta_q.square()).mean(0)
+        return (delta_q.abs() if per_priority == "abs" else squared[0]).mean(0)
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
