@@ -8,11 +8,13 @@ were not resumed, since a resumed run's `wall_s` is its last attempt's), and the
   python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k/td3_halfcheetah \
       benchmarks/results/cc150k/sac_hopper --out benchmarks/results/cc150k/cells.md
 
-Writes --out (markdown) and, beside it, {cell}_curves.png per cell. Only records of exit code 0 count.
+Writes --out (markdown) and, beside it, {cell}_curves.png per cell and curves.png with every cell as a panel
+(the README's figure). Only records of exit code 0 count.
 """
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -22,19 +24,23 @@ ORDER = ("sb3", "uniform", "per", "maper")  # the peer, then ours from the plain
 
 
 def load_cell(folder: Path) -> tuple:
-    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs, and {mode: [wall-clock minutes]} of
-    those made in one attempt (a resumed run's record holds its last attempt's time only)."""
-    runs, minutes = {}, {}
+    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs, {mode: [wall-clock minutes]} of
+    those made in one attempt (a resumed run's record holds its last attempt's time only), and the cell's title
+    ("TD3, HopperBulletEnv-v0": the algorithm of our script's runs, their env; the folder's name without them)."""
+    runs, minutes, title = {}, {}, folder.name
     for path in sorted((folder / "records").glob("*.json")):
         record = json.loads(path.read_text())
         if record.get("returncode") != 0:
             continue
+        algo = re.search(r"maper_(\w+)\.py", record.get("command", ""))
+        if algo:
+            title = f"{algo.group(1).upper()}, {record['env_id']}"
         if record.get("curve"):
             runs.setdefault(record["mode"], {})[int(record["seed"])] = [tuple(p) for p in record["curve"]]
         if record.get("wall_s") and not record.get("resumed_from"):
             minutes.setdefault(record["mode"], []).append(record["wall_s"] / 60)
     order = sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0]))
-    return dict(order), minutes
+    return dict(order), minutes, title
 
 
 def scores(curves: dict) -> tuple:
@@ -57,31 +63,40 @@ def base_check(runs: dict) -> list:
     return lines
 
 
-def plot(cell: str, runs: dict, path: Path) -> None:
+def figure(cells: list):
+    """One panel per (title, runs) of `cells`, in a row: every mode's mean evaluation curve over its seeds with
+    the 95% interval (rliable's bootstrap, `curve_interval`), over the steps all its seeds reached."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for mode, curves in runs.items():
-        length = min(len(c) for c in curves.values())
-        steps = np.array([s for s, _ in next(iter(curves.values()))[:length]])
-        values = np.array([[v for _, v in c[:length]] for c in curves.values()])
-        mean, low, high = curve_interval(values)
-        ax.plot(steps, mean, label=f"{mode} ({len(curves)} seed{'s' * (len(curves) != 1)})")
-        ax.fill_between(steps, low, high, alpha=0.2)
-    ax.set(title=cell, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, len(cells), figsize=(5.5 * len(cells), 3.8), squeeze=False)
+    for ax, (title, runs) in zip(axes[0], cells):
+        for mode, curves in runs.items():
+            length = min(len(c) for c in curves.values())
+            steps = np.array([s for s, _ in next(iter(curves.values()))[:length]])
+            values = np.array([[v for _, v in c[:length]] for c in curves.values()])
+            mean, low, high = curve_interval(values)
+            ax.plot(steps, mean, label=f"{mode} ({len(curves)} seed{'s' * (len(curves) != 1)})")
+            ax.fill_between(steps, low, high, alpha=0.2)
+        ax.set(title=title, xlabel="environment steps", ylabel="evaluation return (10 episodes)")
+        ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
 def report(folders: list, out: Path) -> str:
-    lines = []
+    lines, panels = [], []
     for folder in folders:
-        runs, minutes = load_cell(folder)
+        runs, minutes, title = load_cell(folder)
         lines += [f"## {folder.name}", "", "| mode | seeds | final return, mean ± std | every seed | mean evaluation return, "
                   "mean ± std | every seed | wall-clock per run, min (runs) |", "|---|---|---|---|---|---|---|"]
         for mode, curves in runs.items():
@@ -95,8 +110,11 @@ def report(folders: list, out: Path) -> str:
             lines.append(row + (f" {np.mean(cost):.0f} ({len(cost)}) |" if cost else " n/a |"))
         lines += [""] + base_check(runs) + [""]
         if runs:
-            plot(folder.name, runs, out.with_name(f"{folder.name}_curves.png"))
-            lines += [f"![{folder.name}]({folder.name}_curves.png)", ""]
+            save(figure([(title, runs)]), out.with_name(f"{folder.name}_curves.png"))
+            lines += [f"![{title}]({folder.name}_curves.png)", ""]
+            panels.append((title, runs))
+    if panels:
+        save(figure(panels), out.with_name("curves.png"))
     return "\n".join(lines)
 
 

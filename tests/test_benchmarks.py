@@ -407,7 +407,8 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     # and is left out of the cost; per's record has none
     wall = {("uniform", 1): 600, ("uniform", 2): 1200, ("sb3", 1): 1800, ("sb3", 2): 2400, ("sb3", 3): 60}
     for (mode, seed), curve in curves.items():
-        record = dict(env_id="HopperBulletEnv-v0", mode=mode, seed=seed, returncode=0, curve=curve,
+        command = ("benchmarks/peer_sb3.py --algo td3" if mode == "sb3" else "python /work/maper_td3.py") + " --seed 1"
+        record = dict(env_id="HopperBulletEnv-v0", mode=mode, seed=seed, returncode=0, curve=curve, command=command,
                       resumed_from=10 if (mode, seed) == ("sb3", 3) else None, wall_s=wall.get((mode, seed)))
         (cell / "records" / f"HopperBulletEnv-v0__{mode}__{seed}.json").write_text(json.dumps(record))
     failed = dict(env_id="HopperBulletEnv-v0", mode="maper", seed=1, returncode=1, curve=[[10, 9.0]], wall_s=6000)
@@ -423,6 +424,16 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     assert "base check, final return: uniform 50.0 is BELOW sb3's 95% interval [100.0, 300.0] (3 seeds)" in text
     assert "base check, mean evaluation return: uniform 325.0 is above sb3's 95% interval [100.0, 300.0]" in text
     assert (tmp_path / "td3_hopper_curves.png").stat().st_size > 10_000
+    assert "![TD3, HopperBulletEnv-v0](td3_hopper_curves.png)" in text
+    assert (tmp_path / "curves.png").stat().st_size > 10_000  # every cell, one panel each: the README's figure
+    # the panels: titled by our script's algorithm and the env (the sb3 records' peer_sb3.py does not name it),
+    # one curve per mode, seeds counted
+    runs, _, title = cells.load_cell(cell)
+    fig = cells.figure([(title, runs), ("another cell", {"per": runs["per"]})])
+    assert [ax.get_title() for ax in fig.axes] == ["TD3, HopperBulletEnv-v0", "another cell"]
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["sb3 (3 seeds)", "uniform (2 seeds)",
+                                                                            "per (1 seed)"]
+    assert fig.axes[0].lines[1].get_ydata().tolist() == [600.0, 50.0]  # uniform's mean over its seeds
 
 
 @pytest.mark.parametrize("script, mode", [("maper_td3.py", ["--replay", "maper", "--model-heads", "both"]),
