@@ -494,3 +494,40 @@ def test_the_atari_report_gives_aggregates_intervals_for_the_same_runs(tmp_path)
     for mode in ("per", "maper"):
         line = next(x for x in expected.splitlines() if x.startswith(f"| {mode} | 3 | "))
         assert line in text.splitlines()
+
+
+def test_the_priority_spread_of_a_buffer_by_hand():
+    import priority_spread
+
+    from common.buffer import ReplayBuffer
+
+    buffer = ReplayBuffer(8, (1,), (1,), "cpu", prioritized=True, alpha=0.5, eps=0.5, seed=0)
+    for _ in range(4):
+        buffer.add(*(np.zeros((1, 1)),) * 2, np.zeros((1, 1)), np.zeros(1), np.zeros(1))
+    buffer.update_priorities(np.arange(4), np.array([3.0, 1.0, 1.0, 1.0]))  # sigma 3 sets the largest so far
+    buffer.update_priorities(np.array([0]), np.array([2.0]))  # ... and is sampled again, lower
+    buffer.add(*(np.zeros((1, 1)),) * 2, np.zeros((1, 1)), np.zeros(1), np.zeros(1))  # stored at sigma 3
+    s = priority_spread.spread(buffer.state_dict(), 0.5, 0.5)
+    # p = sqrt(sigma + 0.5): the sampled four hold sqrt(2.5) and three sqrt(1.5), the new one sqrt(3.5)
+    a, b = 2.5**0.5, 1.5**0.5
+    assert (s["n"], s["new"]) == (5, 1) and s["new_over_median"] == pytest.approx(3.5**0.5 / b)
+    assert s["new_mass"] == pytest.approx(3.5**0.5 / (3.5**0.5 + a + 3 * b))
+    assert s["ess"] == pytest.approx((a + 3 * b) ** 2 / (2.5 + 3 * 1.5) / 4)
+    assert s["top"] == pytest.approx(a / (a + 3 * b))  # the top 1% of four: one transition
+    assert s["ess_squared"] == pytest.approx((4.5**0.5 + 3 * b) ** 2 / (4.5 + 3 * 1.5) / 4)  # sigma 4, 1, 1, 1
+    c = 2**0.5 + 0.5  # sigma sqrt(2), 1, 1, 1
+    assert s["ess_root"] == pytest.approx((c**0.5 + 3 * b) ** 2 / (c + 3 * 1.5) / 4)
+
+
+def test_the_priority_spread_reads_a_runs_checkpoint_and_skips_uniform_replay(tmp_path):
+    from helpers import SMOKE
+
+    for replay in ("per", "uniform"):
+        run_script("maper_td3.py", tmp_path, *SMOKE, "--replay", replay, "--model-heads", "none", "--run-name", replay,
+                   "--save-model", "--save-buffer")
+    paths = [str(tmp_path / "runs" / replay / "maper_td3.pt") for replay in ("per", "uniform")]
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "priority_spread.py"), *paths], capture_output=True,
+                         text=True, check=True).stdout
+    rows = [line.split(" | ") for line in out.splitlines()[2:]]
+    assert len(rows) == 1 and rows[0][0] == f"| {tmp_path.name}/per" and rows[0][1:4] == ["600", "per", "600"]
+    assert 0 < float(rows[0][5]) <= 1

@@ -1,0 +1,88 @@
+"""How concentrated a prioritised replay's sampling is, read off the priorities that a run's checkpoint saved
+with its replay (`--save-buffer`): the sum tree's leaves are p_i = (sigma_i + eps)^alpha (Eqs. 7-8), and the
+sampler draws transition i with probability P(i) = p_i / sum_j p_j.
+
+  python benchmarks/priority_spread.py benchmarks/results/cc150k/*/runs/*/maper_*.pt
+
+One row per checkpoint (one of uniform replay has no priorities and is left out): its step, the replay, the
+number N of stored transitions, and
+- how many transitions still hold the priority they were stored with, the largest sigma seen so far (Schaul et
+  al.'s rule: the newest, not sampled since the last gradient burst), their share of the sampling mass, and
+  how many times the median p theirs is;
+- over the others, whose priority is their own error: ESS/N, the effective sample size of their P (Kish's
+  (sum p)^2 / sum p^2) as a share of their number, 1 when every transition is equally likely, 1/N when one holds
+  all the mass; and the share of their sampling mass on their 1% with the largest p;
+- ESS/N again were every raw priority sigma_i squared, or square-rooted, before alpha is applied. For `per`
+  (sigma = |dQ|) the square is the paper's code's PER (`--per-priority squared`); for `maper` (sigma = Eq. (10),
+  mostly xi_Q dQ^2) the square root puts PER's power on its TD term. These are counterfactuals of the saved
+  priorities, which the run's own sampler shaped: they say how much of a difference in spread the power alone
+  makes, not what a run with that sampler would store.
+SAC and TD3 checkpoints (`maper_sac.py`, `maper_td3.py`; MBPO's keeps two pools and is not read).
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+def leaf_priorities(buffer: dict) -> np.ndarray:
+    """p_i of the stored transitions, slot by slot, from a buffer's `state_dict` (leaf i is node capacity + i of
+    the sum tree, whose `sums` has 2 * capacity nodes)."""
+    sums = np.asarray(buffer["sums"], dtype=np.float64)
+    first = len(sums) // 2
+    return sums[first:first + buffer["size"]]
+
+
+def ess_share(p: np.ndarray) -> float:
+    return float(p.sum() ** 2 / np.square(p).sum() / len(p))
+
+
+def spread(buffer: dict, alpha: float, eps: float) -> dict:
+    """The row's figures for one buffer's `state_dict` sampled with exponent `alpha` and offset `eps`."""
+    p = leaf_priorities(buffer)
+    new = np.isclose(p, buffer["max_sigma"] ** alpha, rtol=1e-9, atol=0)  # stored at the largest sigma, unsampled
+    old = p[~new]
+    top = np.sort(old)[::-1][: max(1, len(old) // 100)]
+    sigma = np.maximum(old ** (1 / alpha) - eps, 0.0)
+    return dict(n=len(p), new=int(new.sum()), new_mass=float(p[new].sum() / p.sum()),
+                new_over_median=float(buffer["max_sigma"] ** alpha / np.median(p)), ess=ess_share(old),
+                top=float(top.sum() / old.sum()), ess_squared=ess_share((np.square(sigma) + eps) ** alpha),
+                ess_root=ess_share((np.sqrt(sigma) + eps) ** alpha))
+
+
+def label(path: Path) -> str:
+    """`{cell}/{run}` for a checkpoint in a sweep's `{cell}/runs/{run}/`, the run's folder otherwise."""
+    run = path.parent
+    return f"{run.parent.parent.name}/{run.name}" if run.parent.name == "runs" else run.name
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoints", type=Path, nargs="+", help="checkpoints saved with --save-buffer")
+    parser.add_argument("--out", type=Path, default=None, help="also write the table here (markdown)")
+    args = parser.parse_args()
+    lines = ["| run | step | replay | N | not yet sampled: number, share of the mass, p over the median p | the others: ESS/N | their mass "
+             "on their top 1% | ESS/N, sigma squared | ESS/N, sigma square-rooted |", "|---|---|---|---|---|---|---|---|---|"]
+    for path in args.checkpoints:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(state, dict) or "args" not in state:
+            raise SystemExit(f"priority_spread.py: {path} is not a checkpoint of one of the scripts")
+        buffer = state.get("buffer")
+        if buffer is None:
+            raise SystemExit(f"priority_spread.py: {path} was saved without its replay (run with --save-buffer)")
+        if "sums" not in buffer:
+            continue  # uniform replay
+        run_args = state["args"]
+        replay = run_args["replay"] + ("" if run_args.get("per_priority", "abs") == "abs" else f" ({run_args['per_priority']})")
+        s = spread(buffer, run_args["per_alpha"], run_args["per_eps"])
+        lines.append(f"| {label(path)} | {state['global_step']:,} | {replay} | {s['n']:,} | {s['new']}, {s['new_mass']:.3f}, {s['new_over_median']:,.0f} "
+                     f"| {s['ess']:.3f} | {s['top']:.3f} | {s['ess_squared']:.4f} | {s['ess_root']:.3f} |")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.write_text(f"`python benchmarks/priority_spread.py {' '.join(map(str, args.checkpoints))}`\n\n{text}\n")
+
+
+if __name__ == "__main__":
+    main()
