@@ -57,31 +57,55 @@ def label(path: Path) -> str:
     return f"{run.parent.parent.name}/{run.name}" if run.parent.name == "runs" else run.name
 
 
+SCRIPTS = ("maper_sac.py", "maper_td3.py")
+
+
+def load(path: Path) -> dict:
+    """A checkpoint of one of SCRIPTS saved with its replay, or a clear exit."""
+    if not path.is_file():
+        raise SystemExit(f"priority_spread.py: no checkpoint at {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # not a torch file, or one holding more than tensors and plain types
+        raise SystemExit(f"priority_spread.py: {path} is not a checkpoint of {' or '.join(SCRIPTS)} "
+                         f"({type(error).__name__})") from None
+    if not isinstance(state, dict) or state.get("script") not in SCRIPTS:
+        raise SystemExit(f"priority_spread.py: {path} is not a checkpoint of {' or '.join(SCRIPTS)}")
+    if state.get("buffer") is None:
+        raise SystemExit(f"priority_spread.py: {path} was saved without its replay (run with --save-buffer)")
+    return state
+
+
+def row(path: Path, state: dict) -> str:
+    run_args = state["args"]
+    replay = run_args["replay"]
+    if run_args.get("per_priority", "abs") != "abs":
+        replay += f" ({run_args['per_priority']})"
+    s = spread(state["buffer"], run_args["per_alpha"], run_args["per_eps"])
+    return (f"| {label(path)} | {state['global_step']:,} | {replay} | {s['n']:,} "
+            f"| {s['new']}, {s['new_mass']:.3f}, {s['new_over_median']:,.0f} | {s['ess']:.3f} | {s['top']:.3f} "
+            f"| {s['ess_squared']:.4f} | {s['ess_root']:.3f} |")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoints", type=Path, nargs="+", help="checkpoints saved with --save-buffer")
     parser.add_argument("--out", type=Path, default=None, help="also write the table here (markdown)")
     args = parser.parse_args()
-    lines = ["| run | step | replay | N | not yet sampled: number, share of the mass, p over the median p | the others: ESS/N | their mass "
-             "on their top 1% | ESS/N, sigma squared | ESS/N, sigma square-rooted |", "|---|---|---|---|---|---|---|---|---|"]
+    for path in args.checkpoints:  # every one checked before anything is printed
+        load(path)
+    lines = ["| run | step | replay | N | not yet sampled: number, share of the mass, p over the median p "
+             "| the others: ESS/N | their mass on their top 1% | ESS/N, sigma squared | ESS/N, sigma square-rooted |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for path in args.checkpoints:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(state, dict) or "args" not in state:
-            raise SystemExit(f"priority_spread.py: {path} is not a checkpoint of one of the scripts")
-        buffer = state.get("buffer")
-        if buffer is None:
-            raise SystemExit(f"priority_spread.py: {path} was saved without its replay (run with --save-buffer)")
-        if "sums" not in buffer:
-            continue  # uniform replay
-        run_args = state["args"]
-        replay = run_args["replay"] + ("" if run_args.get("per_priority", "abs") == "abs" else f" ({run_args['per_priority']})")
-        s = spread(buffer, run_args["per_alpha"], run_args["per_eps"])
-        lines.append(f"| {label(path)} | {state['global_step']:,} | {replay} | {s['n']:,} | {s['new']}, {s['new_mass']:.3f}, {s['new_over_median']:,.0f} "
-                     f"| {s['ess']:.3f} | {s['top']:.3f} | {s['ess_squared']:.4f} | {s['ess_root']:.3f} |")
+        state = load(path)
+        if "sums" in state["buffer"]:  # uniform replay has no priorities
+            lines.append(row(path, state))
     text = "\n".join(lines)
     print(text)
     if args.out:
-        args.out.write_text(f"`python benchmarks/priority_spread.py {' '.join(map(str, args.checkpoints))}`\n\n{text}\n")
+        command = f"python benchmarks/priority_spread.py {' '.join(map(str, args.checkpoints))}"
+        args.out.write_text(f"`{command}`\n\n{text}\n")
 
 
 if __name__ == "__main__":

@@ -531,3 +531,9 @@ def test_the_priority_spread_reads_a_runs_checkpoint_and_skips_uniform_replay(tm
     rows = [line.split(" | ") for line in out.splitlines()[2:]]
     assert len(rows) == 1 and rows[0][0] == f"| {tmp_path.name}/per" and rows[0][1:4] == ["600", "per", "600"]
     assert 0 < float(rows[0][5]) <= 1
+    # a file that is no checkpoint, even after good ones: one clear line, and no table half-printed
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "priority_spread.py"), paths[0],
+                          str(ROOT / "README.md")], capture_output=True, text=True)
+    assert bad.returncode != 0 and bad.stdout == ""
+    assert bad.stderr.strip().splitlines() == [f"priority_spread.py: {ROOT / 'README.md'} is not a checkpoint of "
+                                               "maper_sac.py or maper_td3.py (UnpicklingError)"]
