@@ -92,12 +92,10 @@ def main():
     parser.add_argument("checkpoints", type=Path, nargs="+", help="checkpoints saved with --save-buffer")
     parser.add_argument("--out", type=Path, default=None, help="also write the table here (markdown)")
     args = parser.parse_args()
-    for path in args.checkpoints:  # every one checked before anything is printed
-        load(path)
     lines = ["| run | step | replay | N | not yet sampled: number, share of the mass, p over the median p "
              "| the others: ESS/N | their mass on their top 1% | ESS/N, sigma squared | ESS/N, sigma square-rooted |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for path in args.checkpoints:
+    for path in args.checkpoints:  # the table is printed once every checkpoint has been read
         state = load(path)
         if "sums" in state["buffer"]:  # uniform replay has no priorities
             lines.append(row(path, state))
