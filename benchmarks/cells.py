@@ -9,7 +9,11 @@ were not resumed, since a resumed run's `wall_s` is its last attempt's), and the
       benchmarks/results/cc150k/sac_hopper --out benchmarks/results/cc150k/cells.md
 
 Writes --out (markdown) and, beside it, {cell}_curves.png per cell and curves.png with every cell as a panel
-(the README's figure). Only records of exit code 0 count.
+(the README's figure). Only records of exit code 0 count. Folders of the same name are one cell, as in
+aggregate.py --cells: a diagnostic's runs, kept in a sweep of their own, join the cell they belong to
+
+  python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k_per_squared/td3_hopper \
+      --out benchmarks/results/cc150k_per_squared/cells.md
 """
 
 import argparse
@@ -23,12 +27,13 @@ from aggregate import curve_interval, per_env_intervals
 ORDER = ("sb3", "uniform", "per", "maper")  # the peer, then ours from the plain agent up; other modes after
 
 
-def load_cell(folder: Path) -> tuple:
-    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs, {mode: [wall-clock minutes]} of
-    those made in one attempt (a resumed run's record holds its last attempt's time only), and the cell's title
-    ("TD3, HopperBulletEnv-v0": the algorithm of our script's runs, their env; the folder's name without them)."""
-    runs, minutes, title = {}, {}, folder.name
-    for path in sorted((folder / "records").glob("*.json")):
+def load_cell(*folders: Path) -> tuple:
+    """{mode: {seed: [(step, return), ...]}} of the cell's finished runs (in one folder or in several of the
+    cell's name), {mode: [wall-clock minutes]} of those made in one attempt (a resumed run's record holds its last
+    attempt's time only), and the cell's title ("TD3, HopperBulletEnv-v0": the algorithm of our script's runs,
+    their env; the folder's name without them)."""
+    runs, minutes, title = {}, {}, folders[0].name
+    for path in [path for folder in folders for path in sorted((folder / "records").glob("*.json"))]:
         record = json.loads(path.read_text())
         if record.get("returncode") != 0:
             continue
@@ -36,7 +41,11 @@ def load_cell(folder: Path) -> tuple:
         if algo:
             title = f"{algo.group(1).upper()}, {record['env_id']}"
         if record.get("curve"):
-            runs.setdefault(record["mode"], {})[int(record["seed"])] = [tuple(p) for p in record["curve"]]
+            seeds = runs.setdefault(record["mode"], {})
+            if int(record["seed"]) in seeds:
+                raise SystemExit(f"cells.py: error: {record['mode']} seed {record['seed']} of cell {title} is in two "
+                                 f"folders (the second: {path}); a cell's run must be in one only")
+            seeds[int(record["seed"])] = [tuple(p) for p in record["curve"]]
         if record.get("wall_s") and not record.get("resumed_from"):
             minutes.setdefault(record["mode"], []).append(record["wall_s"] / 60)
     order = sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0]))
@@ -95,9 +104,12 @@ def save(fig, path: Path) -> None:
 
 def report(folders: list, out: Path) -> str:
     lines, panels = [], []
+    cells = {}  # name: its folders, in the order given
     for folder in folders:
-        runs, minutes, title = load_cell(folder)
-        lines += [f"## {folder.name}", "", "| mode | seeds | final return, mean ± std | every seed | mean evaluation return, "
+        cells.setdefault(folder.name, []).append(folder)
+    for name, group in cells.items():
+        runs, minutes, title = load_cell(*group)
+        lines += [f"## {name}", "", "| mode | seeds | final return, mean ± std | every seed | mean evaluation return, "
                   "mean ± std | every seed | wall-clock per run, min (runs) |", "|---|---|---|---|---|---|---|"]
         for mode, curves in runs.items():
             final, mean = scores(curves)
@@ -110,8 +122,8 @@ def report(folders: list, out: Path) -> str:
             lines.append(row + (f" {np.mean(cost):.0f} ({len(cost)}) |" if cost else " n/a |"))
         lines += [""] + base_check(runs) + [""]
         if runs:
-            save(figure([(title, runs)]), out.with_name(f"{folder.name}_curves.png"))
-            lines += [f"![{title}]({folder.name}_curves.png)", ""]
+            save(figure([(title, runs)]), out.with_name(f"{name}_curves.png"))
+            lines += [f"![{title}]({name}_curves.png)", ""]
             panels.append((title, runs))
     if panels:
         save(figure(panels), out.with_name("curves.png"))

@@ -436,6 +436,31 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     assert fig.axes[0].lines[1].get_ydata().tolist() == [600.0, 50.0]  # uniform's mean over its seeds
 
 
+def test_folders_of_one_name_are_one_cell_and_a_run_in_two_of_them_is_refused(tmp_path):
+    import cells
+
+    def record(parent, mode, seed, final):
+        folder = tmp_path / parent / "td3_hopper" / "records"
+        folder.mkdir(parents=True, exist_ok=True)
+        run = dict(env_id="HopperBulletEnv-v0", mode=mode, seed=seed, returncode=0, curve=[[10, 0.0], [20, final]],
+                   command="python maper_td3.py")
+        (folder / f"HopperBulletEnv-v0__{mode}__{seed}.json").write_text(json.dumps(run))
+
+    record("sweep", "per", 1, 30.0)
+    record("sweep", "maper", 1, 10.0)
+    record("diag", "per-squared", 1, 20.0)
+    record("diag", "per-squared", 2, 40.0)
+    folders = [tmp_path / "sweep" / "td3_hopper", tmp_path / "diag" / "td3_hopper"]
+    text = cells.report(folders, tmp_path / "cells.md")
+    assert text.count("## td3_hopper") == 1  # one cell, its modes from both folders
+    rows = [line.split(" | ")[:3] for line in text.splitlines() if line.startswith("| ") and "mode" not in line]
+    assert rows == [["| per", "1", "30.0 ± 0.0"], ["| maper", "1", "10.0 ± 0.0"], ["| per-squared", "2", "30.0 ± 10.0"]]
+    assert (tmp_path / "td3_hopper_curves.png").exists()
+    record("diag", "per", 1, 35.0)  # the same run in both folders: which to count is not the report's to guess
+    with pytest.raises(SystemExit, match="per seed 1 of cell TD3, HopperBulletEnv-v0 is in two folders"):
+        cells.report(folders, tmp_path / "cells.md")
+
+
 @pytest.mark.parametrize("script, mode", [("maper_td3.py", ["--replay", "maper", "--model-heads", "both"]),
                                           ("maper_sac.py", ["--replay", "uniform", "--model-heads", "none"])])
 def test_a_checkpoint_evaluated_again_gives_its_runs_last_evaluation_episode_by_episode(tmp_path, script, mode):
