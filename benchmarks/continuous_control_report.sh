@@ -4,6 +4,9 @@
 # evaluation return per seed and the base check against sb3; over the cells, aggregate_final.md and
 # aggregate_mean.md (rliable: IQM, mean, P(X > Y), each mode over maper beside Table C.3), scores normalised by
 # reference.json; per cell, figure1.md/png (Figure 1's TD error and Q estimate minus return, per mode).
+# With the diagnostic's records in ${OUT}_per_squared/{td3_hopper,td3_halfcheetah} (mode per-squared, docs/results.md),
+# also its report there: cells.md with per-squared beside the sweep's modes, and aggregate_{final,mean}.md over the
+# two TD3 cells for uniform, per, per-squared and maper (complete seeds only).
 # Usage: benchmarks/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,4 +21,14 @@ done
 for cell in "${CELLS[@]}"; do
   "$PYTHON" benchmarks/figure1.py --out "$cell" --from-records > /dev/null
 done
+DIAG="${OUT}_per_squared"
+if [[ -d "$DIAG/td3_hopper/records" && -d "$DIAG/td3_halfcheetah/records" ]]; then
+  TD3=("$OUT/td3_hopper" "$OUT/td3_halfcheetah" "$DIAG/td3_hopper" "$DIAG/td3_halfcheetah")
+  "$PYTHON" benchmarks/cells.py --cells "${TD3[@]}" --out "$DIAG/cells.md" > /dev/null
+  for score in final mean; do
+    "$PYTHON" benchmarks/aggregate.py --results "${TD3[@]}" --cells --score "$score" --modes uniform per per-squared maper \
+      --reference-file "$OUT/reference.json" --out "$DIAG/aggregate_$score.md" > /dev/null
+  done
+  echo "wrote $DIAG/cells.md and $DIAG/aggregate_{final,mean}.md"
+fi
 echo "wrote $OUT/cells.md, $OUT/aggregate_final.md, $OUT/aggregate_mean.md and $OUT/{cell}/figure1.md"
