@@ -10,7 +10,7 @@ were not resumed, since a resumed run's `wall_s` is its last attempt's), and the
 
 Writes --out (markdown) and, beside it, {cell}_curves.png per cell and curves.png with every cell as a panel
 (the README's figure). Only records of exit code 0 count. Folders of the same name are one cell, as in
-aggregate.py --cells: a diagnostic's runs, kept in a sweep of their own, join the cell they belong to
+aggregate.py --cells: a diagnostic's runs, kept in a sweep of their own, join the cell they belong to:
 
   python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k_per_squared/td3_hopper \
       --out benchmarks/results/cc150k_per_squared/cells.md
