@@ -6,6 +6,7 @@
 # cells before the next mode. benchmarks/run.py skips a run whose record (same command) exists, so the
 # same command picks a stopped sweep up where it stopped. One run at a time, one thread: the other core
 # stays free. Usage: benchmarks/continuous_control.sh [seeds...]   (default: 1 2 3 4 5)
+# MODES="macn-per maper-flat" runs those modes instead of the sweep's three (the sampler experiment, docs/results.md).
 # ONLY="td3_hopper td3_halfcheetah" runs just those cells: two instances on disjoint cells fill two cores
 # (each cell folder takes one driver at a time; the TD3 pair and the SAC cell cost about the same per seed).
 set -euo pipefail
@@ -14,11 +15,12 @@ PYTHON=${PYTHON:-python}
 OUT=${OUT:-benchmarks/results/cc150k}
 SEEDS=("${@:-1 2 3 4 5}")
 ONLY=${ONLY:-}
+MODES=${MODES:-uniform per maper}
 CELLS=("maper_td3.py HopperBulletEnv-v0 td3_hopper"
        "maper_td3.py HalfCheetahBulletEnv-v0 td3_halfcheetah"
        "maper_sac.py HopperBulletEnv-v0 sac_hopper")
 for seed in ${SEEDS[*]}; do
-  for mode in uniform per maper; do
+  for mode in $MODES; do
     for cell in "${CELLS[@]}"; do
       read -r script env_id folder <<<"$cell"
       [[ -z "$ONLY" || " $ONLY " == *" $folder "* ]] || continue

@@ -76,6 +76,9 @@ MODES = {
     # PER with the squared TD error as its priority, as the paper's own SAC/TD3 code has it (SAC, TD3, MBPO)
     "per-squared": "--replay per --model-heads none --per-priority squared",
     "maper": "--replay maper --model-heads both",
+    # ours, not the paper's (SAC, TD3: their alpha 0.7): MaPER with alpha halved, (delta^2)^0.35 = |delta|^0.7, so that
+    # with the model errors at zero it samples as `per` does (docs/decisions.md)
+    "maper-flat": "--replay maper --model-heads both --per-alpha 0.35",
     "maper-reward": "--replay maper --model-heads reward",
     "maper-transition": "--replay maper --model-heads transition",
     "maper-fixed": "--replay maper --loss-weighting fixed",
