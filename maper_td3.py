@@ -18,7 +18,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import common.envs  # registers SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
-from common import DynamicLossWeights, InvalidPriorities, ReplayBuffer, checkpoint, lfiw
+from common import DynamicLossWeights, ReplayBuffer, checkpoint, lfiw
 
 
 @dataclass
@@ -476,6 +476,8 @@ if __name__ == "__main__":
 
     def save_checkpoint(iteration: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after `iteration` (docs/usage.md: Checkpoints)."""
+        if path == checkpoint_path:  # never a diverged state as the good one
+            checkpoint.check_finite_parameters(modules, iteration * args.num_envs)
         state = {name: module.state_dict() for name, module in modules.items()}
         checkpoint.save(dict(state, script="maper_td3.py", args=asdict(args), run_name=run_name, iteration=iteration,
                              global_step=iteration * args.num_envs,
@@ -582,7 +584,9 @@ if __name__ == "__main__":
                         if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                             xi_values = loss_weights.end_window()
                             xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                            for name, value in zip(stats_names, (window_stats / args.loss_window).tolist()):
+                            window_means = dict(zip(stats_names, (window_stats / args.loss_window).tolist()))
+                            checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
+                            for name, value in window_means.items():
                                 writer.add_scalar(name, value, global_step)
                             for c, value in zip(components, xi_values):
                                 writer.add_scalar(f"charts/xi_{c}", value, global_step)
@@ -624,7 +628,7 @@ if __name__ == "__main__":
             if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
                 save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path))
             where = checkpoint.where_stopped("maper_td3.py", global_step, checkpoint_path if checkpointing else None)
-            if isinstance(e, InvalidPriorities):  # the run has diverged: one line, no traceback
+            if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
             raise

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from common.checkpoint import Diverged
 from common.sum_tree import SumTree
 
 IS_WEIGHT_NORMS = ("buffer", "batch")
@@ -32,7 +33,7 @@ def importance_weights(priorities: np.ndarray, min_priority: float, beta: float,
     raise ValueError(f"unknown importance-weight normalisation {norm!r}; choose from {IS_WEIGHT_NORMS}")
 
 
-class InvalidPriorities(ValueError):
+class InvalidPriorities(Diverged):
     """A NaN, infinite or negative priority was handed back: the network has diverged."""
 
 

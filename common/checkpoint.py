@@ -6,12 +6,20 @@ checkpoint whole; it loads with `torch.load(path, weights_only=True)`. Each scri
 this module holds the parts they share: random states, the atomic write, the checks made before a
 resume, the fresh episode a resume starts, and the stop signals.
 
-Two files per run folder: `{script}.pt`, the last good state (periodic, final, or on a stop signal, each at
-the end of a whole iteration), which `--resume` and benchmarks/run.py's retries go on from; and
-`{script}.error.pt`, the state at an error (possibly half-updated: NaN weights, the failing step's
-transition in the buffer), kept apart for inspection so that it never replaces the good one.
+Three files per run folder: `{script}.pt`, the last good state (periodic, final, or on a stop signal, each at
+the end of a whole iteration), which `--resume` and benchmarks/run.py's retries go on from;
+`{script}.prev.pt`, the good state before it (each save moves the last one there), which run.py falls back
+to when the last one is corrupt; and `{script}.error.pt`, the state at an error (possibly half-updated: NaN
+weights, the failing step's transition in the buffer), kept apart for inspection so that it never replaces
+the good ones.
+
+Every checkpoint carries a SHA-256 checksum of its content (each tensor's dtype, shape and bytes, and every
+plain value), computed when it is written and verified when it is loaded (`load`, `verified_step`): a file
+damaged on disk or in a copy is refused with one line naming it instead of being resumed from.
 """
 
+import hashlib
+import math
 import os
 import random
 import signal
@@ -75,22 +83,86 @@ def set_rng_states(state: dict, **generators: np.random.Generator | torch.Genera
         _set_state(g, state["generators"][name])
 
 
+def _digest(value, h) -> None:
+    """Feed `value` (a checkpoint's dict of tensors and plain values) into the hash `h`, in an order and an encoding
+    that a save and a load give alike: dict items by key, lists and tuples alike (a load may turn one into the
+    other), each tensor as its dtype, shape and the bytes of its values."""
+    if isinstance(value, dict):
+        h.update(b"{%d" % len(value))
+        for key in sorted(value, key=repr):
+            h.update(repr(key).encode())
+            _digest(value[key], h)
+    elif isinstance(value, (list, tuple)):
+        h.update(b"[%d" % len(value))
+        for item in value:
+            _digest(item, h)
+    elif isinstance(value, torch.Tensor):
+        t = value.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+        h.update(memoryview(t.reshape(-1).view(torch.uint8).numpy()))
+    else:  # int, float, bool, str, None: repr is exact (a float's repr round-trips)
+        h.update(f"{type(value).__name__}:{value!r}".encode())
+
+
+def checksum(state: dict) -> str:
+    """SHA-256 of a checkpoint's content, its own "checksum" entry left out."""
+    h = hashlib.sha256()
+    _digest({k: v for k, v in state.items() if k != "checksum"}, h)
+    return h.hexdigest()
+
+
+class Diverged(ValueError):
+    """A loss, a logged statistic, a parameter or a priority became NaN or infinite: the run has diverged. The
+    scripts end such a run with one line, the state at the error in {script}.error.pt and the good one kept."""
+
+
+def check_finite(values: dict, step: int) -> None:
+    """Raise Diverged naming those of `values` ({name: float}, e.g. an update window's logged means, read from the
+    device anyway) that are NaN or infinite."""
+    bad = [name for name, value in values.items() if not math.isfinite(value)]
+    if bad:
+        raise Diverged(f"{', '.join(bad[:4])} became NaN or infinite by step {step}: the network has diverged; try a "
+                       "lower --learning-rate")
+
+
+def check_finite_parameters(modules: dict, step: int) -> None:
+    """Before a good checkpoint is written: raise Diverged naming the networks among `modules` (optimizers are
+    skipped) with a NaN or infinite parameter, so that a diverged state is never saved as a good one. One read-back
+    from the device per checkpoint."""
+    nets = {name: m for name, m in modules.items() if isinstance(m, torch.nn.Module)}
+    finite = torch.stack([torch.stack([p.isfinite().all() for p in m.parameters()]).all() for m in nets.values()])
+    bad = [name for name, ok in zip(nets, finite.tolist()) if not ok]
+    if bad:
+        raise Diverged(f"the parameters of {', '.join(bad[:4])} became NaN or infinite by step {step}: the network "
+                       "has diverged; try a lower --learning-rate")
+
+
 def error_path(path) -> str:
     """Where the state at an error goes, beside the checkpoint `path` and never over it: {script}.error.pt."""
     path = Path(path)
     return str(path.with_name(path.stem + ".error" + path.suffix))
 
 
+def previous_path(path) -> str:
+    """Where the good state before the last one is kept, beside the checkpoint `path`: {script}.prev.pt."""
+    path = Path(path)
+    return str(path.with_name(path.stem + ".prev" + path.suffix))
+
+
 def save(state: dict, path) -> None:
-    """Write `state` to `path` atomically: to path.tmp first, synced to disk, then renamed over path (and the
-    rename synced), so that a crash or power loss leaves either the old checkpoint or the new one."""
+    """Write `state` and its checksum to `path` atomically: to path.tmp first, synced to disk, then renamed over
+    path (and the rename synced), so that a crash or power loss leaves either the old checkpoint or the new one.
+    A good checkpoint (not an .error.pt) that `path` held of another step is moved to previous_path(path) first."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    state = dict(state, format=FORMAT)
     with open(tmp, "wb") as f:
-        torch.save(dict(state, format=FORMAT), f)
+        torch.save(dict(state, checksum=checksum(state)), f)
         f.flush()
         os.fsync(f.fileno())
+    if not path.stem.endswith(".error") and path.exists() and saved_step(path) != state.get("global_step"):
+        os.replace(path, previous_path(path))  # (a save at the step of the last one, e.g. the final one, replaces it)
     os.replace(tmp, path)
     directory = os.open(path.parent, os.O_RDONLY)
     try:
@@ -100,11 +172,38 @@ def save(state: dict, path) -> None:
 
 
 def saved_step(path):
-    """The `global_step` of the checkpoint at `path`, read without loading its tensors (memory-mapped), or
-    None when there is no readable checkpoint there."""
+    """The `global_step` of the checkpoint at `path`, read without loading its tensors (memory-mapped) and
+    without verifying them, or None when there is no readable checkpoint there."""
     try:
         return torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("global_step")
     except Exception:
+        return None
+
+
+def _read(path, mmap: bool = False) -> dict:
+    """The checkpoint at `path`, its checksum verified. Raises FileNotFoundError when there is none, OSError when it
+    cannot be read now (an I/O error: it may be good), and CheckpointError when it is shown to be bad (not a
+    readable torch file, not a checkpoint of these scripts, or a content that does not match its checksum)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+    except OSError:
+        raise
+    except Exception as e:
+        raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {str(e)[:200]})") from None
+    if not isinstance(state, dict) or "script" not in state or "args" not in state or "global_step" not in state:
+        raise CheckpointError(f"{path} is not a checkpoint of these scripts")
+    if "checksum" in state and checksum(state) != state["checksum"]:
+        raise CheckpointError(f"{path} is corrupt: its content does not match the checksum written with it")
+    return state
+
+
+def verified_step(path):
+    """The `global_step` of the checkpoint at `path` once its checksum is verified (memory-mapped: its tensors are
+    read page by page, never held in memory at once), or None when there is no file there. Raises CheckpointError
+    when the checkpoint is shown to be bad, OSError when it cannot be read now."""
+    try:
+        return _read(path, mmap=True)["global_step"]
+    except FileNotFoundError:
         return None
 
 
@@ -123,13 +222,11 @@ def load(path, script: str, args: dict) -> dict:
     """Read a checkpoint of `script` and check that it resumes the run `args` describes: the same
     script, format and algorithm arguments (all but RUN_CONTROL). Raises CheckpointError."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = _read(path)
     except FileNotFoundError:
         raise CheckpointError(f"no checkpoint at {path}") from None
-    except Exception as e:
+    except OSError as e:
         raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {str(e)[:200]})") from None
-    if not isinstance(state, dict) or "script" not in state or "args" not in state:
-        raise CheckpointError(f"{path} is not a checkpoint of these scripts")
     if state["script"] != script:
         raise CheckpointError(f"{path} is a checkpoint of {state['script']}, not of {script}")
     if state.get("format") != FORMAT:

@@ -64,10 +64,12 @@ def flatten(x, prefix=""):
 
 
 def assert_same_state(a: dict, b: dict, skip=()):
+    """The same content, entry by entry, but for the entries named in `skip` (and the checksum, then, which covers
+    them: where nothing is skipped, equal entries give equal checksums)."""
     fa, fb = flatten(a), flatten(b)
     assert fa.keys() == fb.keys()
     for key in fa:
-        if any(s in key for s in skip):
+        if any(s in key for s in skip) or (skip and key == "/checksum"):
             continue
         if isinstance(fa[key], torch.Tensor):
             torch.testing.assert_close(fa[key], fb[key], rtol=0, atol=0, equal_nan=True, msg=key)
@@ -147,18 +149,25 @@ def test_bad_checkpoints_are_refused_before_anything_runs(tmp_path, script):
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
     other = "maper_rainbow.py" if script != "maper_rainbow.py" else "maper_sac.py"
+    def with_checksum(changed):  # a checkpoint as a script would have written it
+        return dict(changed, checksum=common.checkpoint.checksum(changed))
+
     other_script = tmp_path / "other.pt"
-    torch.save(dict(state, script=other), other_script)
+    torch.save(with_checksum(dict(state, script=other)), other_script)
     older = tmp_path / "older.pt"  # made before --learning-rate was a flag
-    torch.save(dict(state, args={k: v for k, v in state["args"].items() if k != "learning_rate"}), older)
+    torch.save(with_checksum(dict(state, args={k: v for k, v in state["args"].items() if k != "learning_rate"})), older)
     other_shapes = tmp_path / "shapes.pt"
-    torch.save(dict(state, **{network: {k: v[:1] for k, v in state[network].items()}}), other_shapes)
+    torch.save(with_checksum(dict(state, **{network: {k: v[:1] for k, v in state[network].items()}})), other_shapes)
+    corrupt = tmp_path / "corrupt.pt"  # one weight changed on disk, its checksum the one written with the original
+    first = next(iter(state[network]))
+    torch.save(dict(state, **{network: dict(state[network], **{first: state[network][first] + 1})}), corrupt)
     env_id = flags[flags.index("--env-id") + 1]
     cases = [(garbage, [], "cannot read checkpoint"), (other_script, [], f"is a checkpoint of {other}"),
              (other_shapes, [], f"checkpoint's {network} does not fit"), (tmp_path / "none.pt", [], "no checkpoint at"),
              (good, ["--env-id", other_env], f"--env-id {env_id!r} (now {other_env!r})"),
              (good, ["--learning-rate", "0.01"], "--learning-rate"), (good, ["--run-name", "x"], "continues run 'c'"),
-             (older, [], "before --learning-rate existed")]
+             (older, [], "before --learning-rate existed"),
+             (corrupt, [], f"{corrupt} is corrupt: its content does not match the checksum written with it")]
     for i, (path, more, message) in enumerate(cases):
         cwd = tmp_path / f"case{i}"
         cwd.mkdir()
@@ -322,6 +331,57 @@ def test_a_refused_priority_stops_the_run_in_one_line_and_keeps_the_last_good_ch
     good = torch.load(tmp_path / "runs" / "d" / f"{stem}.pt", weights_only=True)
     assert good["global_step"] == 200  # the periodic checkpoint before the error, not replaced by it
     assert len(scalars(tmp_path / "runs" / "d")["losses/qf_loss"]) == 2  # the burst at 250 (two windows of 10)
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_nan_loss_under_uniform_replay_stops_the_run_in_one_line_and_keeps_the_last_good_checkpoint(tmp_path,
+                                                                                                  monkeypatch, script):
+    """No priority is ever checked under uniform replay: the losses and the parameters are. At the 30th batch the
+    rewards turn NaN; the update window ending there (step 300) logs NaN losses, and the run stops."""
+    class NaNBuffer(common.ReplayBuffer):
+        calls = 0
+
+        def sample(self, batch_size, beta=1.0):
+            NaNBuffer.calls += 1
+            batch = super().sample(batch_size, beta)
+            return batch._replace(rewards=batch.rewards * np.nan) if NaNBuffer.calls == 30 else batch
+
+    monkeypatch.setattr(common, "ReplayBuffer", NaNBuffer)
+    with pytest.raises(SystemExit) as stopped:
+        run_in_process(script, tmp_path, *SMOKE, "--replay", "uniform", "--model-heads", "none", "--eval-episodes", "0",
+                       "--run-name", "d", "--checkpoint-frequency", "100")
+    message, stem = str(stopped.value.code), script[:-3]
+    assert message.startswith(f"{script}: stopped at step 300; the state at the error in runs/d/{stem}.error.pt, the "
+                              f"last good checkpoint in runs/d/{stem}.pt: losses/qf_loss") and "\n" not in message, message
+    assert "became NaN or infinite by step 300: the network has diverged" in message
+    good = torch.load(tmp_path / "runs" / "d" / f"{stem}.pt", weights_only=True)
+    assert good["global_step"] == 200 and all(v.isfinite().all() for v in good["qf1"].values())
+
+
+def test_a_diverged_network_is_never_saved_as_the_good_checkpoint():
+    nets = dict(actor=torch.nn.Linear(2, 2), critic=torch.nn.Linear(2, 1), optimizer=None)
+    common.checkpoint.check_finite_parameters(nets, 10)  # finite: nothing to say
+    with torch.no_grad():
+        nets["critic"].bias.fill_(float("inf"))
+    with pytest.raises(common.checkpoint.Diverged, match="the parameters of critic became NaN or infinite by step 10"):
+        common.checkpoint.check_finite_parameters(nets, 10)
+    with pytest.raises(common.checkpoint.Diverged, match="losses/a, losses/c became NaN or infinite by step 3"):
+        common.checkpoint.check_finite(dict(zip(["losses/a", "losses/b", "losses/c"], [np.nan, 1.0, -np.inf])), 3)
+    assert issubclass(common.InvalidPriorities, common.checkpoint.Diverged)
+
+
+def test_a_checksum_covers_every_tensor_and_value_and_survives_a_save_and_a_load(tmp_path):
+    state = dict(script="s.py", args={"a": 1}, global_step=5, w=torch.arange(6.0).reshape(2, 3), flags=torch.ones(2).bool(),
+                 python=(3, tuple(range(5)), None), nested={"x": [1, 2.5, "z"]})
+    common.checkpoint.save(state, tmp_path / "s.pt")
+    loaded = torch.load(tmp_path / "s.pt", weights_only=True)
+    assert loaded["checksum"] == common.checkpoint.checksum(loaded) == common.checkpoint.checksum(dict(state, format=1))
+    for change in (dict(w=state["w"] + 1e-7), dict(w=state["w"].reshape(3, 2)), dict(w=state["w"].double()),
+                   dict(nested={"x": [1, 2.5, "y"]}), dict(global_step=6), dict(flags=torch.zeros(2).bool())):
+        assert common.checkpoint.checksum(dict(loaded, **change)) != loaded["checksum"], change
+    common.checkpoint.save(dict(state, global_step=6), tmp_path / "s.pt")  # the last good one moves aside
+    assert common.checkpoint.verified_step(tmp_path / "s.pt") == 6
+    assert common.checkpoint.verified_step(tmp_path / "s.prev.pt") == 5
 
 
 def test_random_states_of_numpy_and_torch_generators_round_trip_and_a_missing_one_is_named():
