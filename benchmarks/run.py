@@ -65,7 +65,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from common.checkpoint import saved_step  # noqa: E402
+from common.checkpoint import CheckpointError, previous_path, verified_step  # noqa: E402
 
 # a replay mode is a set of flags; the original algorithm with each sampler, MaCN alone, MaCN + PER, MaPER
 MODES = {
@@ -102,7 +102,9 @@ SAFE_TO_CHANGE = {"--checkpoint-frequency", "--save-buffer", "--no-save-buffer",
                   "--no-capture-video"}
 # what a run is asked to stop by: Ctrl-C, a pre-emption, a hang-up, and the cluster's warning before a time limit
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR2)
-INTERRUPTED = {128 + signal.SIGINT, 128 + signal.SIGTERM}  # the exit codes of a run that stopped on a signal
+# the exit codes of a run that stopped on a signal: it checkpointed and exited, or the signal came during its start-up,
+# before its handler was installed, and killed it (Popen's -N)
+INTERRUPTED = {128 + signal.SIGINT, 128 + signal.SIGTERM, -signal.SIGINT, -signal.SIGTERM}
 
 
 def flags_of(command) -> dict:
@@ -154,10 +156,12 @@ def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dic
     job = threading.current_thread() is threading.main_thread()  # a job's or task's own process, not the driver's
     previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS} if job else {}
     try:
-        while True:
-            try:
-                code = process.wait()
+        while True:  # in short waits: Ray's cancel raises KeyboardInterrupt in this thread only between bytecodes,
+            try:  # so a wait blocked in the kernel (process.wait() with no timeout) would never see it
+                code = process.wait(timeout=0.5)
                 break
+            except subprocess.TimeoutExpired:
+                continue
             except KeyboardInterrupt:  # Ray's cancel: stop the run, and wait for its checkpoint
                 stop()
     finally:
@@ -368,6 +372,8 @@ def main():
         parser.error(f"unknown modes {unknown}; choose from {sorted(MODES)}")
     if args.ratio_to and args.ratio_to not in args.modes:
         parser.error(f"--ratio-to {args.ratio_to} is not one of --modes")
+    if args.report_only and args.rerun_changed:
+        parser.error("--rerun-changed runs the changed runs again and --report-only runs nothing: give one or the other")
     script = ROOT / args.script
     if not script.exists():
         parser.error(f"no script {script}")
@@ -386,11 +392,16 @@ def main():
                            *shlex.split(MODES[mode]), *shlex.split(args.extra)]
                 runs.append(dict(env_id=env_id, mode=mode, seed=seed, name=name, command=command))
 
-    if not args.report_only:  # one driver per folder
-        folder_lock = hold_lock(out / ".run.lock", "run.py")
-        if folder_lock is None:
-            sys.exit(f"run.py: error: another run.py is running a sweep into {out} "
-                     f"({(out / '.run.lock').read_text().strip()}); wait for it to end, or stop it (its runs checkpoint)")
+    # one driver per folder; a report alone is written only while no driver writes the same files
+    folder_lock, write = hold_lock(out / ".run.lock", "run.py" + " --report-only" * args.report_only), True
+    if folder_lock is None:
+        holder = (out / ".run.lock").read_text().strip()
+        if not args.report_only:
+            sys.exit(f"run.py: error: another run.py is running a sweep into {out} ({holder}); wait for it to end, "
+                     "or stop it (its runs checkpoint)")
+        print(f"run.py: a sweep is running into {out} ({holder}): this report is printed, not written (that sweep "
+              "rewrites the folder's report each time one of its runs ends)", flush=True)
+        write = False
 
     # a record (or the run.json of a run's folder) counts only for the command that made it
     changed = {}
@@ -415,22 +426,20 @@ def main():
             shutil.rmtree(out / "runs" / name, ignore_errors=True)
         print(f"--rerun-changed: {len(changed)} runs made with another command will run again: {', '.join(changed)}")
 
-    # a run's record: the results of a finished run (from an earlier invocation too)
-    old_times, old_results = {}, set()  # folders from before records existed: what their results.csv holds
+    # a run's record: the results of a run that has ended (from an earlier invocation too); a run without one has not
+    # finished (it runs, was killed, or has not started), whatever its folder holds
+    old_results = set()  # folders from before records existed: the finished runs their results.csv holds
     if args.report_only and (out / "results.csv").exists():
         with open(out / "results.csv") as f:
             rows = list(csv.DictReader(f))
-        old_times = {(r["env_id"], r["mode"], r["seed"]): r["wall_s"] for r in rows}
-        old_results = {(r["env_id"], r["mode"], r["seed"]) for r in rows if r.get("returncode", "0") == "0"}
+        old_results = {(r["env_id"], r["mode"], r["seed"]) for r in rows if r.get("returncode", "0") == "0"
+                       and r.get("status", "finished") == "finished"}
 
     def load_record(run):
         path = out / "records" / f"{run['name']}.json"
         if path.exists():
             run.update({k: v for k, v in json.loads(path.read_text()).items() if k != "command"})
-        elif args.report_only and (out / "runs" / run["name"]).exists():
-            wall_s = old_times.get((run["env_id"], run["mode"], str(run["seed"]))) or None
-            run.update(summarise(out / "runs" / run["name"]), returncode=0, wall_s=wall_s)
-        return run.get("returncode") == 0
+        return finished(run)
 
     lock = threading.Lock()
     # the runs in flight: local processes by pid, cluster jobs and tasks by run name; set once the driver is stopped
@@ -455,16 +464,20 @@ def main():
         start = time.time()
         saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the last good checkpoint of a died run, if any
         log = out / "logs" / f"{run['name']}.log"  # every attempt's output, each after a line naming it
-        where, failure = {}, None
+        where, failure, command, resumed_from = {}, None, run["command"], None
         with run_lock:
             for attempt in range(1, args.retries + 2):  # a failed run is tried again, from its last good checkpoint
-                command, resumed_from = run["command"], saved_step(saved) if saved.exists() else None
-                if resumed_from is not None:
-                    command = [*command, "--resume", str(saved)]
-                else:  # nothing to go on from (no checkpoint, or one that cannot be read): start afresh
-                    if saved.exists():
-                        print(f"{run['name']}: the checkpoint {saved} cannot be read: starting afresh", flush=True)
-                    shutil.rmtree(out / "runs" / run["name"], ignore_errors=True)  # what a died run left
+                command = run["command"]
+                try:
+                    resume, resumed_from = resume_point(run["name"], saved)
+                except OSError as e:  # the checkpoint may be good: nothing is touched, and the attempt has failed
+                    code, failure = None, f"cannot check the checkpoint {saved} now ({type(e).__name__}: {e})"
+                    print(f"{run['name']}: attempt {attempt}: {failure}", flush=True)
+                    continue
+                if resume is not None:
+                    command = [*command, "--resume", str(resume)]
+                else:  # nothing to go on from: start afresh, with what a died run left moved aside
+                    set_aside(out, run["name"])
                 provenance = dict(command=shlex.join(command), status="running", start=stamp(start))
                 (out / "runs" / run["name"]).mkdir(parents=True, exist_ok=True)
                 (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
@@ -490,13 +503,14 @@ def main():
                 (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
             record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
                           **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns", "learning")})
-            run.update(commit=provenance["commit"], dirty=provenance["dirty"])
+            run.update(commit=provenance["commit"], dirty=provenance["dirty"], status=status)
             write_atomically(out / "records" / f"{run['name']}.json", json.dumps(record))  # a record is whole or absent
             if code == 0 and args.delete_checkpoints:  # only once the record is safe
                 saved.unlink(missing_ok=True)
+                Path(previous_path(saved)).unlink(missing_ok=True)
         print(f"{run['name']}: {status}, exit {code} after {run['wall_s']:.0f} s", flush=True)
         with lock:
-            report(args, out, runs)
+            report(args, out, runs, write)
         return run
 
     done = [run for run in runs if load_record(run)]
@@ -528,11 +542,48 @@ def main():
         broken = [(run["name"], f.exception()) for run, f in zip(todo, futures) if f.exception() is not None]
         for name, e in broken:  # a bug of run.py's own, not the run's: named, and the others still reported
             print(f"run.py: error while handling {name}: {type(e).__name__}: {e}", flush=True)
-    report(args, out, runs)
+    report(args, out, runs, write)
     if not args.report_only and stopped:
         sys.exit(128 + stopped[0])
     if not args.report_only and broken:
         sys.exit(1)
+
+
+def resume_point(name: str, saved: Path) -> tuple:
+    """The checkpoint a run goes on from and its step: the last good one (`saved`), or, when that is shown to be bad,
+    the good state before it; (None, None) when there is neither. A checkpoint shown to be bad (unreadable, or its
+    content not matching its checksum) is renamed {script}.corrupt.pt beside it, for a look, and said so; one that
+    cannot be read now (an I/O error) raises OSError and is left as it is."""
+    for path in (saved, Path(previous_path(saved))):
+        try:
+            step = verified_step(path)
+        except CheckpointError as e:
+            aside = path.with_name(f"{saved.stem}.corrupt{path.suffix}")
+            path.replace(aside)
+            print(f"{name}: {e}: moved to {aside}", flush=True)
+            continue
+        if step is not None:
+            if path != saved:
+                print(f"{name}: resuming from the good state before it, {path} (step {step})", flush=True)
+            return path, step
+    return None, None
+
+
+def set_aside(out: Path, name: str) -> None:
+    """Before a run starts afresh: move what an earlier attempt left in its folder (TensorBoard events, an
+    .error.pt, a corrupt checkpoint) to set-aside/{name}.{time}/ in --out, and say where; nothing is deleted."""
+    folder = out / "runs" / name
+    if not folder.is_dir() or not any(p.name != "run.json" for p in folder.iterdir()):
+        shutil.rmtree(folder, ignore_errors=True)  # nothing but the provenance of an attempt that never started
+        return
+    aside = out / "set-aside" / f"{name}.{time.strftime('%Y%m%d-%H%M%S')}"
+    aside.parent.mkdir(exist_ok=True)
+    for n in range(2, 1000):  # two attempts within a second
+        if not aside.exists():
+            break
+        aside = aside.with_name(f"{name}.{time.strftime('%Y%m%d-%H%M%S')}-{n}")
+    folder.replace(aside)
+    print(f"{name}: no checkpoint to go on from: starting afresh; what the earlier attempt left is in {aside}", flush=True)
 
 
 def stamp(t: float) -> str:
@@ -547,22 +598,37 @@ def write_atomically(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     tmp.replace(path)
+    directory = os.open(path.parent, os.O_RDONLY)  # and the rename itself
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
 
 
-def report(args, out: Path, runs: list):
-    """results.csv, results.md and curves.png from the runs that have results so far."""
-    runs = [run for run in runs if "returncode" in run]
+def finished(run: dict) -> bool:
+    """Whether a run's record says it ran to its end (records from before `status` existed: exit code 0)."""
+    return run.get("returncode") == 0 and run.get("status", "finished") == "finished"
+
+
+def report(args, out: Path, runs: list, write: bool = True):
+    """results.csv, results.md and curves.png of the command's runs: the results of the finished ones (a run's
+    record says so), and which runs have not finished; only printed when `write` is False."""
+    asked = runs
+    runs = [run for run in runs if "returncode" in run]  # recorded: finished, interrupted or failed
     for run in runs:
-        run["final_eval"] = run["curve"][-1][1] if run["curve"] else None
+        run.setdefault("status", "finished" if run["returncode"] == 0 else "failed")
+        # an interrupted or failed run's last evaluation is not a final return
+        run["final_eval"] = run["curve"][-1][1] if finished(run) and run["curve"] else None
         reached = [step for step, value in run["curve"] if args.threshold is not None and value >= args.threshold]
-        run["steps_to_threshold"] = reached[0] if reached else None
+        run["steps_to_threshold"] = reached[0] if reached and finished(run) else None
 
-    columns = ["env_id", "mode", "seed", "final_eval", "steps_to_threshold", "sps", "gps", "wall_s", "returncode", "commit",
-               "dirty"]
-    with open(out / "results.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(runs)
+    columns = ["env_id", "mode", "seed", "status", "final_eval", "steps_to_threshold", "sps", "gps", "wall_s",
+               "returncode", "commit", "dirty"]
+    if write:
+        with open(out / "results.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(runs)
 
     command = "python benchmarks/run.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     threshold = args.threshold is not None
@@ -572,13 +638,15 @@ def report(args, out: Path, runs: list):
              + (f" time per env step / {args.ratio_to} | time per gradient step / {args.ratio_to} |"
                 if args.ratio_to else ""),
              "|---|---|---|---|---|---|" + "---|" * (threshold + 2 * bool(args.ratio_to))]
+    done = [run for run in runs if finished(run)]
+
     def speeds(env_id, mode, key):
-        return [r[key] for r in runs if r["env_id"] == env_id and r["mode"] == mode and r[key]]
+        return [r[key] for r in done if r["env_id"] == env_id and r["mode"] == mode and r[key]]
 
     for env_id in args.env_ids:
-        for mode in args.modes:
-            group = [r for r in runs if r["env_id"] == env_id and r["mode"] == mode]
-            row = f"| {env_id} | {mode} | {sum(r['returncode'] == 0 for r in group)}/{len(group)} | "
+        for mode in args.modes:  # seeds: finished / asked for
+            group = [r for r in done if r["env_id"] == env_id and r["mode"] == mode]
+            row = f"| {env_id} | {mode} | {len(group)}/{sum(r['env_id'] == env_id and r['mode'] == mode for r in asked)} | "
             row += f"{mean_std([r['final_eval'] for r in group])} |"
             if threshold:  # runs that never reached it are left out of the mean and counted
                 reached = [r["steps_to_threshold"] for r in group if r["steps_to_threshold"] is not None]
@@ -588,8 +656,22 @@ def report(args, out: Path, runs: list):
                 base, mine = speeds(env_id, args.ratio_to, key), speeds(env_id, mode, key)
                 row += f" {np.mean(base) / np.mean(mine):.3f} |" if base and mine else " n/a |"
             lines.append(row)
-    (out / "results.md").write_text("\n".join(lines) + "\n")
+    unfinished = [f"{r['name']} ({r['status'] if 'returncode' in r else 'no record: running, killed or not started'})"
+                  for r in asked if not finished(r)]
+    if unfinished:
+        lines += ["", f"Not finished, not in the table ({len(unfinished)}): {', '.join(unfinished)}."]
+    names = {r["name"] for r in asked}
+    others = [p.stem.split("__")[1] for p in sorted((out / "records").glob("*.json")) if p.stem not in names
+              and p.stem.count("__") == 2]
+    if others:  # records of this folder that another command made (other modes or seeds)
+        counted = ", ".join(f"{m} ({others.count(m)})" for m in sorted(set(others)))
+        lines += ["", f"This report covers the runs of the command above only; the folder has other records too: "
+                      f"{counted} (by mode; `--report-only` with their modes and seeds reports them)."]
+    if write:
+        (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if not write:
+        return
 
     try:
         import matplotlib
@@ -598,12 +680,12 @@ def report(args, out: Path, runs: list):
         import matplotlib.pyplot as plt
     except ImportError:
         return
-    if not any(r["curve"] for r in runs):
+    if not any(r["curve"] for r in done):
         return
     fig, axes = plt.subplots(1, len(args.env_ids), figsize=(5 * len(args.env_ids), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], args.env_ids):
         for mode in args.modes:
-            curves = [r["curve"] for r in runs if r["env_id"] == env_id and r["mode"] == mode and r["curve"]]
+            curves = [r["curve"] for r in done if r["env_id"] == env_id and r["mode"] == mode and r["curve"]]
             if not curves:
                 continue
             length = min(len(c) for c in curves)

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from conftest import ROOT
+from helpers import run_script
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import run  # noqa: E402
@@ -94,8 +95,10 @@ def test_an_unreadable_checkpoint_is_set_aside_and_the_run_starts_afresh(tmp_pat
     (tmp_path / "runs" / NAME).mkdir(parents=True)
     (tmp_path / "runs" / NAME / "maper_sac.pt").write_bytes(b"half a checkpoint")
     result = sweep(tmp_path, extra=FLAGS + " --checkpoint-frequency 100")
-    assert "cannot be read: starting afresh" in result.stdout
+    assert "cannot read checkpoint" in result.stdout and "starting afresh" in result.stdout, result.stdout
     assert record(tmp_path)["returncode"] == 0 and record(tmp_path)["resumed_from"] is None
+    aside = list((tmp_path / "set-aside").iterdir())  # kept for a look, not deleted
+    assert len(aside) == 1 and (aside[0] / "maper_sac.corrupt.pt").read_bytes() == b"half a checkpoint"
 
 
 def wait_for(condition, seconds=120):
@@ -203,3 +206,201 @@ def test_a_run_that_starts_after_the_driver_was_stopped_is_stopped_at_once(tmp_p
                                 str(tmp_path / "log"), 1, running, stopping)
     assert result["returncode"] == -signal.SIGTERM and time.time() - start < 30 and running == {}
     assert result["where"]["host"] and result["where"]["packages"]["torch"]
+
+
+# -- a report never counts a run that has not finished; checkpoints cannot be silently corrupt ------------------
+
+
+def write_record(out, name, **fields):
+    """A record as run.py writes it, with `fields` over a finished run's."""
+    env_id, mode, seed = name.split("__")  # the command run.py makes for this run, so that it is not "another command"
+    base = dict(env_id=env_id, mode=mode, seed=int(seed), status="finished", returncode=0, wall_s=1.0, sps=1.0, gps=1.0,
+                curve=[[300, -1000.0]], train_returns=[], learning={}, attempts=1, resumed_from=None,
+                command=" ".join([sys.executable, str(ROOT / "maper_sac.py"), "--env-id", env_id, "--seed", seed,
+                                  "--total-timesteps", "300", "--run-name", name, *run.MODES[mode].split(),
+                                  *FLAGS.split()]))
+    (out / "records").mkdir(parents=True, exist_ok=True)
+    (out / "records" / f"{name}.json").write_text(json.dumps(dict(base, **fields)))
+
+
+def test_a_report_counts_only_the_runs_whose_record_says_they_finished(tmp_path):
+    """A run killed with its driver (a folder with its logs, no record) and a run recorded as interrupted are not
+    finished: neither gives the table a final return, results.csv says what they are, and a line names them."""
+    name = "Pendulum-v1__per__1"  # killed: what its run wrote, and no record
+    run_script("maper_sac.py", tmp_path, "--env-id", "Pendulum-v1", *FLAGS.split(), "--replay", "per", "--model-heads",
+               "none", "--seed", "1", "--total-timesteps", "300", "--run-name", name)
+    assert (tmp_path / "runs" / name).is_dir()
+    write_record(tmp_path, "Pendulum-v1__uniform__1", status="interrupted", returncode=143, curve=[[300, -1566.8]])
+    result = sweep(tmp_path, "--report-only", modes=("per", "uniform"))
+    table = (tmp_path / "results.md").read_text()
+    assert "| Pendulum-v1 | per | 0/1 | n/a |" in table and "| Pendulum-v1 | uniform | 0/1 | n/a |" in table, table
+    assert "Pendulum-v1__per__1 (no record" in table and "Pendulum-v1__uniform__1 (interrupted)" in table
+    rows = (tmp_path / "results.csv").read_text().splitlines()
+    assert rows[0].startswith("env_id,mode,seed,status,final_eval,") and len(rows) == 2, rows
+    assert rows[1].startswith("Pendulum-v1,uniform,1,interrupted,,") and "-1566.8" not in result.stdout
+
+
+def test_a_report_is_not_written_while_a_driver_writes_the_folder(tmp_path):
+    write_record(tmp_path, NAME)
+    (tmp_path / "results.md").write_text("the driver's\n")
+    held = run.hold_lock(tmp_path / ".run.lock", "run.py")  # as a running driver holds it
+    try:
+        result = sweep(tmp_path, "--report-only")
+    finally:
+        held.close()
+    assert "this report is printed, not written" in result.stdout and "| Pendulum-v1 | per | 1/1 | -1000.0 |" in result.stdout
+    assert (tmp_path / "results.md").read_text() == "the driver's\n" and not (tmp_path / "results.csv").exists()
+
+
+def test_a_report_of_other_flags_is_refused_not_presented_as_this_commands(tmp_path):
+    write_record(tmp_path, NAME)  # made with --batch-size 16
+    result = sweep(tmp_path, "--report-only", "--rerun-changed", extra=FLAGS + " --batch-size 64", check=False)
+    assert result.returncode == 2 and "give one or the other" in result.stderr, result.stderr
+    refused = sweep(tmp_path, "--report-only", extra=FLAGS + " --batch-size 64", check=False)
+    assert refused.returncode == 1 and "--batch-size 16 (now --batch-size 64)" in refused.stderr
+
+
+def test_a_report_says_which_records_of_the_folder_it_leaves_out(tmp_path):
+    write_record(tmp_path, NAME)
+    write_record(tmp_path, "Pendulum-v1__maper__1")
+    sweep(tmp_path, "--report-only")
+    assert "the folder has other records too: maper (1)" in (tmp_path / "results.md").read_text()
+
+
+def test_a_run_stopped_during_its_start_up_is_interrupted_and_runs_again_without_a_retry(tmp_path):
+    """SIGTERM to the driver while its run still imports (before the run's handler is installed): the run dies of
+    the signal (exit -15); it is recorded as interrupted, not failed, and the re-issued sweep runs it."""
+    driver = subprocess.Popen(command(tmp_path, "--retries", "2"), cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    log = tmp_path / "logs" / f"{NAME}.log"
+    wait_for(lambda: log.exists() and "attempt 1" in log.read_text(), seconds=60)
+    driver.send_signal(signal.SIGTERM)  # within ~0.1 s of the run's start: it is importing torch
+    output, _ = driver.communicate(timeout=120)
+    stopped = record(tmp_path)
+    assert stopped["returncode"] == -signal.SIGTERM, output  # it did die in its start-up
+    assert stopped["status"] == "interrupted" and stopped["attempts"] == 1 and driver.returncode == 143, output
+    again = sweep(tmp_path)
+    assert "1 runs, 0 already done, 1 to run" in again.stdout
+    assert record(tmp_path)["status"] == "finished" and record(tmp_path)["attempts"] == 1
+
+
+def test_a_job_the_cluster_lost_goes_through_the_retries(tmp_path, monkeypatch):
+    """launch raises when the cluster loses a job (a dead node, a cancelled job): that attempt has failed and the run
+    is tried again; without run_one's handler the exception would end the sweep."""
+    real, calls = run.launch, []
+
+    def lost_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("submitit: job 42 lost its node\nUncompletedJobError: node-7 died")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(run, "launch", lost_once)
+    monkeypatch.setattr(sys, "argv", command(tmp_path, "--retries", "1")[1:])
+    monkeypatch.chdir(ROOT)
+    run.main()
+    done = record(tmp_path)
+    assert done["status"] == "finished" and done["attempts"] == 2 and len(calls) == 2
+
+
+def test_the_record_is_written_before_delete_checkpoints_removes_the_checkpoint(tmp_path, monkeypatch):
+    real, seen = run.write_atomically, []
+    saved = tmp_path / "runs" / NAME / "maper_sac.pt"
+
+    def write(path, text):
+        if path.parent.name == "records":
+            seen.append(saved.exists())  # the checkpoint is still there while the record is written
+        real(path, text)
+
+    monkeypatch.setattr(run, "write_atomically", write)
+    monkeypatch.setattr(sys, "argv", command(tmp_path, "--delete-checkpoints",
+                                             extra=FLAGS + " --checkpoint-frequency 100")[1:])
+    monkeypatch.chdir(ROOT)
+    run.main()
+    assert seen == [True] and not saved.exists() and record(tmp_path)["status"] == "finished"
+
+
+def corrupt(path, at=0.6, length=4000):
+    """4,000 bytes of 0xff written into a file, `at` of the way in (inside the tensor data of a checkpoint)."""
+    data = bytearray(path.read_bytes())
+    start = int(len(data) * at)
+    data[start:start + length] = b"\xff" * length
+    path.write_bytes(bytes(data))
+
+
+def test_a_corrupt_checkpoint_is_never_resumed_from_the_driver_falls_back_or_starts_afresh(tmp_path):
+    extra = FLAGS + " --checkpoint-frequency 100 --save-buffer"
+    sweep(tmp_path, steps=400, extra=extra)  # leaves maper_sac.pt (step 400) and maper_sac.prev.pt (step 300)
+    folder = tmp_path / "runs" / NAME
+    assert common_checkpoint().saved_step(folder / "maper_sac.prev.pt") == 300
+    (tmp_path / "records" / f"{NAME}.json").unlink()  # as if the run had died after its checkpoint
+    corrupt(folder / "maper_sac.pt")
+    assert common_checkpoint().saved_step(folder / "maper_sac.pt") == 400  # its step still reads: only the checksum tells
+    result = sweep(tmp_path, steps=400, extra=extra)
+    assert "maper_sac.pt is corrupt: its content does not match the checksum written with it" in result.stdout
+    assert "resuming from the good state before it" in result.stdout and (folder / "maper_sac.corrupt.pt").exists()
+    assert record(tmp_path)["resumed_from"] == 300 and record(tmp_path)["status"] == "finished"
+    # both corrupt: the run starts afresh, and what the earlier attempts left is moved aside, not deleted
+    (tmp_path / "records" / f"{NAME}.json").unlink()
+    corrupt(folder / "maper_sac.pt")
+    corrupt(folder / "maper_sac.prev.pt")
+    result = sweep(tmp_path, steps=400, extra=extra)
+    assert result.stdout.count("is corrupt") == 2 and "starting afresh" in result.stdout, result.stdout
+    aside = list((tmp_path / "set-aside").iterdir())
+    assert len(aside) == 1 and (aside[0] / "maper_sac.corrupt.pt").exists() and any(aside[0].glob("events.*"))
+    assert record(tmp_path)["resumed_from"] is None and record(tmp_path)["status"] == "finished"
+
+
+def test_a_checkpoint_that_cannot_be_read_now_is_left_as_it_is(tmp_path, monkeypatch):
+    """An I/O error while the driver checks a checkpoint (it may be good) fails the attempt and moves nothing."""
+    folder = tmp_path / "runs" / NAME
+    folder.mkdir(parents=True)
+    (folder / "maper_sac.pt").write_bytes(b"whatever is there")
+
+    def io_error(path):
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(run, "verified_step", io_error)
+    monkeypatch.setattr(sys, "argv", command(tmp_path)[1:])
+    monkeypatch.chdir(ROOT)
+    run.main()
+    failed = record(tmp_path)
+    assert failed["status"] == "failed" and "Input/output error" in failed["failure"]
+    assert (folder / "maper_sac.pt").read_bytes() == b"whatever is there" and not (tmp_path / "set-aside").exists()
+
+
+def test_the_driver_reads_a_checkpoint_memory_mapped(tmp_path, monkeypatch):
+    """Checking a checkpoint (0.7 GB for Rainbow with its replay) must not load it into memory: every torch.load the
+    driver's checks make is memory-mapped."""
+    import common.checkpoint as checkpoint
+
+    checkpoint.save(dict(script="maper_sac.py", args={}, global_step=7, w=torch.zeros(10)), tmp_path / "c.pt")
+    real, calls = torch.load, []
+    monkeypatch.setattr(torch, "load", lambda *a, **k: calls.append(k.get("mmap")) or real(*a, **k))
+    assert run.verified_step(tmp_path / "c.pt") == 7 and checkpoint.saved_step(tmp_path / "c.pt") == 7
+    assert calls == [True, True]
+
+
+def common_checkpoint():
+    import common.checkpoint
+
+    return common.checkpoint
+
+
+def test_a_stopped_ray_sweep_stops_its_runs_and_waits_for_their_checkpoints(tmp_path):
+    """Ray's cancel raises KeyboardInterrupt in the task between bytecodes; the task then stops its run, which
+    checkpoints. The driver, stopped, exits once the run has (not when the run would have finished)."""
+    extra = FLAGS + " --checkpoint-frequency 100 --save-buffer"
+    driver = subprocess.Popen(command(tmp_path, "--backend", "ray", "--cpus-per-run", "1", steps=STOPPED_STEPS,
+                                      extra=extra), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              start_new_session=True)
+    checkpoint = tmp_path / "runs" / NAME / "maper_sac.pt"
+    wait_for(checkpoint.exists, seconds=240)
+    driver.send_signal(signal.SIGTERM)
+    output, _ = driver.communicate(timeout=120)
+    assert driver.returncode == 143, output[-3000:]
+    log = (tmp_path / "logs" / f"{NAME}.log").read_text()
+    assert "stopped by SIGTERM" in log and f"done: {STOPPED_STEPS} steps" not in log, log[-2000:]
+    stopped = record(tmp_path)
+    assert stopped["status"] == "interrupted" and stopped["returncode"] == 143
+    assert 0 < torch.load(checkpoint, weights_only=True)["global_step"] < STOPPED_STEPS
