@@ -96,7 +96,7 @@ class Args:
     model_hidden_size: int = 64
     """hidden units of MaCN's model head (reward and transition outputs); small, so that MaCN costs little"""
     model_head: Literal["mlp", "linear"] = "mlp"
-    """MaCN's model head: mlp (one hidden layer on the feature and the one-hot action, SPEC.md) or linear (one
+    """MaCN's model head: mlp (one hidden layer on the feature and the one-hot action, docs/decisions.md) or linear (one
     linear map of the feature alone, not of the action: the paper's own Rainbow code)"""
 
     # MaCN and MaPER (Sec. 2.2 of the paper; docs/decisions.md for the choices it leaves open)
@@ -107,7 +107,7 @@ class Args:
     loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
     """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
     reward_error: Literal["sample", "paper"] = "sample"
-    """MaCN's reward error: per sample, delta_R^2 = (R_hat_i - G_i)^2 (Eq. (10), SPEC.md), or as the paper's own
+    """MaCN's reward error: per sample, delta_R^2 = (R_hat_i - G_i)^2 (Eq. (10), docs/decisions.md), or as the paper's own
     Rainbow code computes it, 1/2 sum_j (R_hat_i - G_j)^2 over the batch (its (B, 1) prediction minus the (B,)
     returns broadcasts: the head learns the batch's mean return; docs/decisions.md). `paper` is for comparisons
     with that code only"""

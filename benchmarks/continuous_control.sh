@@ -8,7 +8,7 @@
 # stays free. Usage: benchmarks/continuous_control.sh [seeds...]   (default: 1 2 3 4 5)
 # MODES="macn-per maper-flat" runs those modes instead of the sweep's three (the sampler experiment, docs/results.md).
 # ONLY="td3_hopper td3_halfcheetah" runs just those cells: two instances on disjoint cells fill two cores
-# (each cell folder takes one driver at a time; the TD3 pair and the SAC cell cost about the same per seed).
+# (each cell folder takes one driver at a time; the SAC cell costs ~1.4x the TD3 pair per seed, docs/benchmarks.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}

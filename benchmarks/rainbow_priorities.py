@@ -11,7 +11,7 @@ xi, then
   * the total-variation distance between the two sampling distributions, P(i) = p_i / sum p over the
     sample with p = (sigma + eps)^alpha (Eq. 8): the share of the sampling mass MaPER puts elsewhere;
   * from the stored tree: the priority a new transition enters with (the largest sigma seen so far,
-    SPEC.md) over the median stored priority, and the share of the mass on transitions still at it
+    docs/decisions.md) over the median stored priority, and the share of the mass on transitions still at it
     (never sampled since they came in).
 
 Any mode's checkpoint will do as long as both heads are on (`macn-per` trains them without using them for

@@ -1,4 +1,4 @@
-"""One benchmark runner for every script (SPEC.md section 6).
+"""One benchmark runner for every script (docs/benchmarks.md).
 
 Runs `script` for every env id x seed x replay mode as subprocesses (a local pool of --workers), reads
 each run's TensorBoard scalars, and writes to --out:

@@ -1,9 +1,9 @@
-"""Published scores the benchmarks normalise by and report beside ours, in one place (../shared/ANCHORS.md
-has where each comes from). aggregate.py and atari100k.py import them from here.
+"""Published scores the benchmarks normalise by and report beside ours, in one place (each block names where
+its numbers come from). aggregate.py and atari100k.py import them from here.
 """
 
 # DER at 100k, random and human scores: the SPR paper's analysis notebook (mila-iqia/spr,
-# analysis/100k_comparison.ipynb); random and human match google-research/rliable (../shared/ANCHORS.md)
+# analysis/100k_comparison.ipynb); random and human match google-research/rliable (the sources named below)
 SCORES = {  # game: (DER, random, human)
     "Alien": (739.9, 227.8, 7127.7), "Amidar": (188.6, 5.8, 1719.5), "Assault": (431.2, 222.4, 742.0),
     "Asterix": (470.8, 210.0, 8503.3), "BankHeist": (51.0, 14.2, 753.1), "BattleZone": (10124.6, 2360.0, 37187.5),
@@ -17,10 +17,11 @@ SCORES = {  # game: (DER, random, human)
 }
 
 # RL Baselines3 Zoo's benchmark.md: one trained agent per env, deterministic evaluation, 1M steps, PyBullet
-# *BulletEnv-v0 (DLR-RM/rl-baselines3-zoo, benchmark.md; ../shared/ANCHORS.md). (mean, std) of its return
+# *BulletEnv-v0 (DLR-RM/rl-baselines3-zoo, benchmark.md). (mean, std) of its return, rounded
+# (SAC HopperBulletEnv-v0 is 2,603.494 ± 164.322 there: 2,603, where an earlier copy had 2,604)
 RL_ZOO_1M = {  # (algorithm, env id): (mean, std)
     ("sac", "HalfCheetahBulletEnv-v0"): (2792, 12), ("td3", "HalfCheetahBulletEnv-v0"): (2822, 20),
-    ("sac", "HopperBulletEnv-v0"): (2604, 164), ("td3", "HopperBulletEnv-v0"): (2682, 28),
+    ("sac", "HopperBulletEnv-v0"): (2603, 164), ("td3", "HopperBulletEnv-v0"): (2682, 28),
     ("sac", "Walker2DBulletEnv-v0"): (2292, 14), ("td3", "Walker2DBulletEnv-v0"): (2214, 231),
     ("sac", "AntBulletEnv-v0"): (3073, 175), ("td3", "AntBulletEnv-v0"): (3300, 55),
 }

@@ -1,11 +1,13 @@
-"""The documentation stays true: every relative link and anchor in README.md and docs/*.md resolves, and
-every `python ...` command of the README's set-up section uses only flags that its script's --help lists."""
+"""The documentation stays true: every relative link and anchor in README.md and docs/*.md resolves; every
+`python ...` command in them names a script that exists and only flags (and run.py modes) that its parser takes;
+every file they cite is in the repository; and no file of the repository cites one outside it."""
 
 import os
 import re
 import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -94,3 +96,123 @@ def test_a_stale_flag_or_a_broken_anchor_is_caught(tmp_path):
                             timeout=120)
     flags = set(re.findall(r"--[\w-]+", result.stdout))
     assert "--env-id" in flags and "--checkpoint-frequency" in flags and "--env-name" not in flags
+
+
+# -- every command and every file a doc names --------------------------------------------------------------------
+
+def doc_commands(docs=DOCS) -> list:
+    """(doc, command) for every `python ...` command of the docs: the lines of their code blocks (a command
+    continued over lines joined) and their inline code."""
+    found = []
+    for doc in docs:
+        text = doc.read_text()
+        for block in re.findall(r"^```\w*\n(.*?)^```", text, flags=re.S | re.M):
+            found += [(doc, line.strip()) for line in block.replace("\\\n", " ").splitlines()
+                      if line.strip().startswith("python ")]
+        found += [(doc, code) for code in re.findall(r"`(python [^`]+)`", prose(text))]
+    return found
+
+
+HELP_CACHE = {}
+
+
+def script_flags(script: str) -> set:
+    """The flags a script's parser accepts, from its --help (parsed by the script itself; nothing runs)."""
+    if script not in HELP_CACHE:
+        result = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True,
+                                timeout=180, env=dict(os.environ, COLUMNS="200"))
+        assert result.returncode == 0, (script, result.stderr[-2000:])
+        HELP_CACHE[script] = set(re.findall(r"--[\w-]+", result.stdout))
+    return HELP_CACHE[script]
+
+
+def command_problems(doc, command: str) -> list:
+    """What is wrong with one documented command: a script that does not exist, a flag its parser does not take
+    (run.py: also the flags in --extra, against --script's, and its modes)."""
+    tokens = shlex.split(command.split(" #")[0])
+    script = next((t for t in tokens if t.endswith(".py")), None)
+    if script is None:
+        return []  # python -m ...
+    if not (ROOT / script).is_file():
+        return [f"{doc.name}: `{command}`: no script {script}"]
+    flags = [t.split("=")[0] for t in tokens if t.startswith("--")]
+    problems = [f"{doc.name}: `{command}`: {script} has no {flag}" for flag in flags if flag not in script_flags(script)]
+    if script.endswith("benchmarks/run.py") and "--script" in tokens:
+        target = tokens[tokens.index("--script") + 1]
+        if not (ROOT / target).is_file():
+            return problems + [f"{doc.name}: `{command}`: no script {target}"]
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        import run
+
+        extra = [t.partition("=")[2] for t in tokens if t.startswith("--extra=")]
+        extra += [tokens[i + 1] for i, t in enumerate(tokens[:-1]) if t == "--extra"]
+        inner = [t.split("=")[0] for e in extra for t in shlex.split(e) if t.startswith("--")]
+        problems += [f"{doc.name}: `{command}`: {target} has no {flag} (in --extra)" for flag in inner
+                     if flag not in script_flags(target)]
+        if "--modes" in tokens:
+            modes = []
+            for t in tokens[tokens.index("--modes") + 1:]:
+                if t.startswith("--"):
+                    break
+                modes.append(t)
+            problems += [f"{doc.name}: `{command}`: run.py has no mode {m}" for m in modes if m not in run.MODES]
+    return problems
+
+
+def test_every_documented_command_names_a_script_and_flags_that_exist():
+    commands = doc_commands()
+    assert len(commands) >= 20  # README, usage, benchmarks, results, reproducing
+    problems = [p for doc, command in commands for p in command_problems(doc, command)]
+    assert not problems, "\n".join(problems)
+
+
+TRACKED = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+# what a run or a sweep writes (never committed), and a doc's placeholders
+GENERATED = re.compile(r"(^|/)(runs|logs|videos|locks|set-aside|slurm|wandb)/|[{}*<>]|\bDIR\b|\.venv")
+OTHER_REPOS = ("MAPER/",)  # files of other projects' repositories the docs cite with the repository named (the
+# paper's code, h-yamani/RD-PER-baselines)
+CITED = re.compile(r"`([\w./-]+\.(?:py|md|sh|json|csv|png|txt))`")
+
+
+def missing_files(docs=DOCS) -> list:
+    """The files the docs cite in inline code (`path/to/file.ext`) or link to, that the repository lacks. A path is
+    taken from the repository's root or from the doc's folder; a bare file name may be anywhere in the repo."""
+    names = {Path(p).name for p in TRACKED}
+    missing = []
+    for doc in docs:
+        text = doc.read_text()
+        cited = CITED.findall(text) + [t.partition("#")[0] for t in links(doc)]
+        for path in cited:
+            if not path or GENERATED.search(path) or path.startswith(("http", "/", *OTHER_REPOS)):
+                continue
+            if "/" not in path and path in names:
+                continue
+            if not ((ROOT / path).exists() or (doc.parent / path).exists()):
+                missing.append(f"{doc.name}: {path}")
+    return missing
+
+
+def test_every_file_a_doc_cites_is_in_the_repo():
+    missing = missing_files()
+    assert not missing, "\n".join(missing)
+
+
+def test_no_file_of_the_repo_cites_a_file_outside_it():
+    outside = re.compile(r"\.\./shared|SPEC\.md|ANCHORS\.md")
+    found = [f"{path}:{n}" for path in TRACKED if path.endswith((".py", ".md", ".sh", ".txt"))
+             and not path.startswith("benchmarks/results/") and path != "tests/test_docs.py"
+             for n, line in enumerate((ROOT / path).read_text().splitlines(), 1) if outside.search(line)]
+    assert not found, found
+
+
+def test_a_stale_command_or_a_missing_file_in_a_doc_is_caught(tmp_path):
+    doc = tmp_path / "x.md"
+    doc.write_text("Run `python maper_sac.py --env-name Hopper`, then\n\n```bash\npython benchmarks/run.py --script "
+                   "maper_sac.py --modes per maper-typo --out o \\\n  --extra=\"--batch-size 8 --no-such-flag\"\n```\n"
+                   "and read `benchmarks/results/nothing_here/results.md` or [this](gone.md).\n")
+    problems = [p for d, c in doc_commands([doc]) for p in command_problems(d, c)]
+    assert any("maper_sac.py has no --env-name" in p for p in problems), problems
+    assert any("maper_sac.py has no --no-such-flag (in --extra)" in p for p in problems), problems
+    assert any("run.py has no mode maper-typo" in p for p in problems), problems
+    assert len(problems) == 3, problems  # --env-id style flags that exist are not reported
+    assert missing_files([doc]) == ["x.md: benchmarks/results/nothing_here/results.md", "x.md: gone.md"]

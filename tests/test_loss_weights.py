@@ -1,4 +1,4 @@
-"""Dynamic loss weights (SPEC.md section 2) against hand computations."""
+"""Dynamic loss weights (the rule in docs/decisions.md, "Dynamic loss weights") against hand computations."""
 
 import numpy as np
 import pytest

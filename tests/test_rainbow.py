@@ -183,7 +183,7 @@ def test_the_loss_scale_cap_follows_the_measured_gradients(tmp_path):
     assert capped["charts/xi_r"][0] == uncapped["charts/xi_r"][0]  # window 0's scales: the same rule
     for c in ("r", "t"):
         first = uncapped[f"charts/xi_{c}"][0]  # a few hundred: Pong's early returns are nearly all zero
-        assert all(abs(x / first - 1) < 0.05 for x in uncapped[f"charts/xi_{c}"])  # SPEC's rule: fixed, times DWA's factor
+        assert all(abs(x / first - 1) < 0.05 for x in uncapped[f"charts/xi_{c}"])  # the rule of docs/decisions.md: fixed, times DWA's factor
         # capped by the measured gradient ratio: well below the window-0 scale (a few units in this run)
         assert all(x < first / 10 for x in capped[f"charts/xi_{c}"][1:])
 
@@ -380,7 +380,7 @@ def test_the_linear_model_head_is_the_papers_code_a_linear_map_of_the_feature_al
     expected = phi @ net.model.weight.T + net.model.bias  # [R_hat, phi_hat], whatever the action
     torch.testing.assert_close(torch.cat([r_hat[:, None], phi_hat], 1), expected)
     torch.testing.assert_close(net.predict(phi, torch.tensor([3, 3, 3, 3, 3]))[0], r_hat)
-    mlp = rainbow.MaCN(4, rainbow.Args(hidden_size=32), True, True)  # SPEC's head does depend on the action
+    mlp = rainbow.MaCN(4, rainbow.Args(hidden_size=32), True, True)  # our head (docs/decisions.md) does depend on the action
     assert not torch.allclose(mlp.predict(phi, torch.zeros(5, dtype=torch.long))[0],
                               mlp.predict(phi, torch.ones(5, dtype=torch.long))[0])
 
