@@ -599,10 +599,16 @@ def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: floa
     return dict(returns=returns, discounted=discounted, q_estimates=q_estimates)
 
 
-def log_evaluation(writer, evaluation: dict, step: int) -> None:
+def log_evaluation(writer, evaluation: dict, step: int, started: tuple = None) -> None:
+    """The evaluation's means to TensorBoard; with `started` = (time, step) of this process's start, also one line on
+    stderr: a run with no terminal (a log file, a cluster job) shows no progress bar, and would print nothing else."""
     writer.add_scalar("eval/episodic_return", np.mean(evaluation["returns"]), step)
     writer.add_scalar("eval/discounted_return", np.mean(evaluation["discounted"]), step)
     writer.add_scalar("eval/q_estimate", np.mean(evaluation["q_estimates"]), step)
+    if started is not None:
+        elapsed = time.time() - started[0]
+        print(f"step {step}: evaluation return {np.mean(evaluation['returns']):.1f}, "
+              f"{(step - started[1]) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":
@@ -749,6 +755,7 @@ if __name__ == "__main__":
     else:
         obs, _ = env.reset(seed=args.seed)
     progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
+    eval_lines = (start_time, start_step) if progress.disable else None  # no terminal: a line per eval
     global_step = start_step
     with checkpoint.StopSignals() as stop:
         try:
@@ -870,7 +877,7 @@ if __name__ == "__main__":
                 if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                     evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                           args.gamma)
-                    log_evaluation(writer, evaluation, global_step)
+                    log_evaluation(writer, evaluation, global_step, eval_lines)
                     next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
                 progress.update(1)
                 if args.checkpoint_frequency and global_step % args.checkpoint_frequency == 0:
@@ -886,7 +893,7 @@ if __name__ == "__main__":
             if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:  # the final policy
                 evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                       args.gamma)
-                log_evaluation(writer, evaluation, args.total_timesteps)
+                log_evaluation(writer, evaluation, args.total_timesteps, eval_lines)
                 last_eval_step = args.total_timesteps
             if checkpointing:
                 save_checkpoint(global_step)

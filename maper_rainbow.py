@@ -757,6 +757,11 @@ if __name__ == "__main__":
                     scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
                                       args.eval_epsilon, args.eval_max_steps, progress.write)
                     writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
+                    if progress.disable:  # no terminal, so no progress bar: one line per evaluation
+                        elapsed = time.time() - start_time
+                        print(f"step {global_step}: evaluation return {np.mean(scores):.1f}, "
+                              f"{(global_step - start_step) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s",
+                              file=sys.stderr, flush=True)
                     next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
                 progress.update(1)
                 if args.checkpoint_frequency and global_step % args.checkpoint_frequency == 0:

@@ -1,8 +1,9 @@
 """Per-cell report of a sweep whose cells are folders (the continuous-control sweep: td3_hopper, ...): for each
 cell, every mode's evaluation curve with its 95% interval over seeds on one plot (Stable-Baselines3's `sb3`
 records among them), a table of the final return and the mean evaluation return (the area under the curve over
-its length) per mode, every seed, the wall-clock time of a run (what a run costs: the mean over the runs that
-were not resumed, since a resumed run's `wall_s` is its last attempt's), and the base check: is our plain agent
+its length) per mode, every seed, the wall-clock time of a run (what a run costs: the mean of the records'
+`run_wall_s`, the whole run's time over its driver calls, or, in records made before it existed, of `wall_s` over
+the runs that were not resumed, since that is the last call's alone), and the base check: is our plain agent
 (`uniform`) within the peer's (`sb3`) 95% bootstrap interval of the mean, or above it?
 
   python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k/td3_halfcheetah \
@@ -46,8 +47,9 @@ def load_cell(*folders: Path) -> tuple:
                 raise SystemExit(f"cells.py: error: {record['mode']} seed {record['seed']} of cell {title} is in two "
                                  f"folders (the second: {path}); a cell's run must be in one only")
             seeds[int(record["seed"])] = [tuple(p) for p in record["curve"]]
-        if record.get("wall_s") and not record.get("resumed_from"):
-            minutes.setdefault(record["mode"], []).append(record["wall_s"] / 60)
+        whole = record.get("run_wall_s") or (record.get("wall_s") if not record.get("resumed_from") else None)
+        if whole:  # the whole run's time; a resumed run's from before records kept it is not known
+            minutes.setdefault(record["mode"], []).append(whole / 60)
     order = sorted(runs.items(), key=lambda kv: (ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER), kv[0]))
     return dict(order), minutes, title
 

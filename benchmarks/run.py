@@ -172,9 +172,14 @@ def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dic
     return dict(returncode=code, where=environment())
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask: taskset, a Slurm job's cgroup), not the machine's."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def threads_per_run(args) -> int:
-    """--cpus-per-run, or this machine's cores shared out between the --workers runs at once."""
-    return args.cpus_per_run or max(1, (os.cpu_count() or 1) // args.workers)
+    """--cpus-per-run, or the CPUs this process may use shared out between the --workers runs at once."""
+    return args.cpus_per_run or max(1, usable_cpus() // args.workers)
 
 
 def start_backend(args, out: Path):
@@ -186,7 +191,7 @@ def start_backend(args, out: Path):
             ray.init(address=args.ray_address, log_to_driver=False)
         else:  # a cluster of this machine alone; Ray would start its workers at nice 15, and a run beside
             os.environ.setdefault("RAY_worker_niceness", "0")  # other work would then crawl (measured: 15x)
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
+            ray.init(num_cpus=usable_cpus(), include_dashboard=False, log_to_driver=False,
                      object_store_memory=100 * 2**20)
         # no retries by Ray itself: they would start the command again from step 0; run.py retries from the checkpoint
         return ray.remote(max_retries=0)(run_subprocess)
@@ -337,7 +342,8 @@ def main():
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--total-timesteps", type=int, required=True)
     parser.add_argument("--extra", default="", help="flags passed to every run, as one string")
-    parser.add_argument("--workers", type=int, default=os.cpu_count(), help="runs at once (1 for timings)")
+    parser.add_argument("--workers", type=int, default=usable_cpus(),
+                        help="runs at once (1 for timings); default: the CPUs this process may run on")
     parser.add_argument("--ratio-to", default=None, help="report time per step relative to this mode")
     parser.add_argument("--out", type=Path, required=True, help="folder for runs/, logs/ and the results")
     parser.add_argument("--threshold", type=float, default=None,
@@ -465,6 +471,9 @@ def main():
         saved = out / "runs" / run["name"] / f"{script.stem}.pt"  # the last good checkpoint of a died run, if any
         log = out / "logs" / f"{run['name']}.log"  # every attempt's output, each after a line naming it
         where, failure, command, resumed_from = {}, None, run["command"], None
+        # the time of the driver calls before this one, from their record (interrupted or failed), if they left one
+        earlier_s = (run.get("run_wall_s") or run.get("wall_s")) if "returncode" in run else None
+        attempt_s, went_on = [], None  # this call's attempts, each from its start to its end; where the first began
         with run_lock:
             for attempt in range(1, args.retries + 2):  # a failed run is tried again, from its last good checkpoint
                 command = run["command"]
@@ -474,6 +483,7 @@ def main():
                     code, failure = None, f"cannot check the checkpoint {saved} now ({type(e).__name__}: {e})"
                     print(f"{run['name']}: attempt {attempt}: {failure}", flush=True)
                     continue
+                went_on = resumed_from if attempt == 1 else went_on
                 if resume is not None:
                     command = [*command, "--resume", str(resume)]
                 else:  # nothing to go on from: start afresh, with what a died run left moved aside
@@ -484,6 +494,7 @@ def main():
                 with open(log, "a") as f:
                     f.write(f"run.py: attempt {attempt}, {stamp(time.time())}: {shlex.join(command)}\n")
                 threads = threads_per_run(args)  # no oversubscribed cores
+                attempt_start = time.time()
                 try:
                     result = launch(backend, args, command, out, log, threads, handles, run["name"], run_lock.fileno())
                     code, where, failure = result["returncode"], result["where"], None
@@ -491,9 +502,15 @@ def main():
                     lines = str(e).strip().splitlines() or [""]
                     code, failure = None, f"{type(e).__name__}: {lines[-1][:300]}"
                     print(f"{run['name']}: attempt {attempt}: {failure}", flush=True)
+                attempt_s.append(round(time.time() - attempt_start, 1))
                 if code == 0 or stopped:  # finished, or this driver was stopped: not a failure to retry
                     break
-            run.update(summarise(out / "runs" / run["name"]), wall_s=time.time() - start, returncode=code)
+            wall_s = time.time() - start
+            # the whole run's time: this call's, and that of the calls before it when this one went on from their
+            # checkpoint; None when that is not known (a driver killed outright writes no record)
+            run_wall_s = wall_s if went_on is None else wall_s + earlier_s if earlier_s is not None else None
+            run.update(summarise(out / "runs" / run["name"]), wall_s=wall_s, returncode=code, run_wall_s=run_wall_s,
+                       attempt_wall_s=attempt_s)
             status = ("finished" if code == 0 else "interrupted" if stopped and code in INTERRUPTED | {None}
                       else "failed")
             provenance = dict(command=shlex.join(command), commit=commit.removesuffix("+dirty"), dirty=commit.endswith("+dirty"),
@@ -502,7 +519,8 @@ def main():
             if (out / "runs" / run["name"]).is_dir():  # the run's own folder: run.json beside its logs
                 (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
             record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
-                          **{k: run[k] for k in ("wall_s", "sps", "gps", "curve", "train_returns", "learning")})
+                          **{k: run[k] for k in ("wall_s", "run_wall_s", "attempt_wall_s", "sps", "gps", "curve",
+                                                 "train_returns", "learning")})
             run.update(commit=provenance["commit"], dirty=provenance["dirty"], status=status)
             write_atomically(out / "records" / f"{run['name']}.json", json.dumps(record))  # a record is whole or absent
             if code == 0 and args.delete_checkpoints:  # only once the record is safe

@@ -472,7 +472,8 @@ def test_a_checkpoint_evaluated_again_gives_its_runs_last_evaluation_episode_by_
     smoke[smoke.index("--eval-episodes") + 1] = "2"
     run_script(script, tmp_path, *smoke, *mode, "--seed", "3", "--run-name", "r", "--save-model")
     logged = scalars(tmp_path / "runs" / "r")["eval/episodic_return"][-1]
-    result = evaluate_checkpoint.evaluate_checkpoint(str(tmp_path / "runs" / "r" / script.replace(".py", ".pt")), 2)
+    # the run's own number of episodes (2) unless told otherwise
+    result = evaluate_checkpoint.evaluate_checkpoint(str(tmp_path / "runs" / "r" / script.replace(".py", ".pt")))
     assert result["step"] == 600 and len(result["returns"]) == 2
     assert np.mean(result["returns"]) == pytest.approx(logged, rel=1e-6)
 

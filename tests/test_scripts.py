@@ -27,9 +27,13 @@ MODES = [("uniform", "none"), ("per", "none"), ("uniform", "both"), ("per", "bot
 @pytest.mark.parametrize("script", SCRIPTS)
 @pytest.mark.parametrize("replay,heads", MODES)
 def test_smoke_every_replay_mode_logs_finite_values(tmp_path, script, replay, heads):
-    run_script(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke",
-               "--save-model")
+    result = run_script(script, tmp_path, *SMOKE, "--replay", replay, "--model-heads", heads, "--run-name", "smoke",
+                        "--save-model")
     logged = scalars(tmp_path / "runs" / "smoke")
+    # stderr is no terminal here (no progress bar): one line per evaluation, with the logged return
+    lines = [line for line in result.stderr.splitlines() if line.startswith("step ")]
+    assert [line.split(":")[0] for line in lines] == ["step 300", "step 600"], result.stderr[-2000:]
+    assert lines[-1].split("evaluation return ")[1].split(",")[0] == f"{logged['eval/episodic_return'][-1]:.1f}"
     extra_keys, actor_updates = SCRIPTS[script]
     wanted, unwanted = expected_keys(KEYS | extra_keys, heads, replay)
     assert wanted <= set(logged), wanted - set(logged)

@@ -155,6 +155,9 @@ def test_a_stopped_sweep_stops_its_runs_and_the_reissued_sweep_finishes_them(tmp
     assert "1 runs, 0 already done, 1 to run" in again.stdout
     finished = record(tmp_path)
     assert finished["returncode"] == 0 and finished["resumed_from"] == step and finished["status"] == "finished"
+    # its time is the whole run's: the stopped call's and this one's (each call's attempts listed)
+    assert finished["run_wall_s"] == pytest.approx(stopped["wall_s"] + finished["wall_s"])
+    assert len(finished["attempt_wall_s"]) == finished["attempts"] == 1 and stopped["run_wall_s"] == stopped["wall_s"]
 
 
 def test_a_cluster_job_that_times_out_is_retried_from_its_checkpoint(tmp_path, monkeypatch):
