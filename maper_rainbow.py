@@ -295,12 +295,11 @@ class FrameReplay:
     ARRAYS = ("actions", "rewards", "terminals", "ends", "step_in_episode")
 
     def state_dict(self) -> dict:
-        """The written slots, their priorities and the positions, as CPU tensors (for a checkpoint). The frames
-        are copied: a view would make torch.save write the whole storage (7 GB for 1e6 slots)."""
+        """The written slots, their priorities (the tree's filled leaves) and the positions, as CPU tensors (for a
+        checkpoint). The frames are copied: a view would make torch.save write the whole storage (7 GB for 1e6)."""
         n = self.size
         return dict(capacity=self.capacity, pos=self.pos, size=n, episode_step=self.episode_step, max_sigma=self.max_sigma,
-                    frames=self.frames[:n].cpu().clone(), sums=torch.from_numpy(self.tree.sums.copy()),
-                    mins=torch.from_numpy(self.tree.mins.copy()),
+                    frames=self.frames[:n].cpu().clone(), leaves=torch.from_numpy(self.tree.leaves(n)),
                     **{name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS})
 
     def load_state_dict(self, state: dict) -> None:
@@ -310,7 +309,10 @@ class FrameReplay:
         self.frames[:n] = state["frames"].to(self.device)
         for name in self.ARRAYS:
             getattr(self, name)[:n] = state[name].numpy()
-        self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
+        if "leaves" in state:
+            self.tree.load_leaves(state["leaves"].numpy())
+        else:  # an older checkpoint: the whole trees
+            self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
         self.pos, self.size, self.episode_step, self.max_sigma = state["pos"], n, state["episode_step"], state["max_sigma"]
 
     def start_new_episode(self) -> None:

@@ -27,8 +27,10 @@ import numpy as np
 import torch
 
 def leaf_priorities(buffer: dict) -> np.ndarray:
-    """p_i of the stored transitions, slot by slot, from a buffer's `state_dict` (leaf i is node capacity + i of
-    the sum tree, whose `sums` has 2 * capacity nodes)."""
+    """p_i of the stored transitions, slot by slot, from a buffer's `state_dict`: its `leaves`, or, in an older
+    checkpoint, the whole sum tree `sums` (2 * capacity nodes, leaf i at node capacity + i)."""
+    if "leaves" in buffer:
+        return np.asarray(buffer["leaves"], dtype=np.float64)
     sums = np.asarray(buffer["sums"], dtype=np.float64)
     first = len(sums) // 2
     return sums[first:first + buffer["size"]]
@@ -97,7 +99,7 @@ def main():
              "|---|---|---|---|---|---|---|---|---|"]
     for path in args.checkpoints:  # the table is printed once every checkpoint has been read
         state = load(path)
-        if "sums" in state["buffer"]:  # uniform replay has no priorities
+        if "leaves" in state["buffer"] or "sums" in state["buffer"]:  # uniform replay has no priorities
             lines.append(row(path, state))
     text = "\n".join(lines)
     print(text)

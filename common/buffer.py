@@ -113,15 +113,15 @@ class ReplayBuffer:
         state = dict(capacity=self.capacity, pos=self.pos, size=self.size,
                      **{name: getattr(self, name)[: self.size].cpu().clone(memory_format=torch.contiguous_format)
                         for name in self.STORES})  # copies: a view would save the whole storage
-        if self.prioritized:
-            state.update(sums=torch.from_numpy(self.tree.sums.copy()), mins=torch.from_numpy(self.tree.mins.copy()),
-                         max_sigma=self.max_sigma)
+        if self.prioritized:  # the filled slots' leaves alone (the tree of a 1e6 buffer is 32 MB when empty)
+            state.update(leaves=torch.from_numpy(self.tree.leaves(self.size)), max_sigma=self.max_sigma)
         return state
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what `state_dict` saved into a buffer of the same capacity, shapes and kind."""
-        if state["capacity"] != self.capacity or ("sums" in state) != self.prioritized:
-            raise ValueError(f"a buffer of capacity {state['capacity']} ({'prioritised' if 'sums' in state else 'uniform'})"
+        saved_prioritized = "leaves" in state or "sums" in state  # "sums": the whole trees, as older checkpoints hold
+        if state["capacity"] != self.capacity or saved_prioritized != self.prioritized:
+            raise ValueError(f"a buffer of capacity {state['capacity']} ({'prioritised' if saved_prioritized else 'uniform'})"
                              f" cannot be loaded into one of capacity {self.capacity} "
                              f"({'prioritised' if self.prioritized else 'uniform'})")
         n = state["size"]
@@ -133,7 +133,10 @@ class ReplayBuffer:
             store[:n] = state[name].to(self.device)
         self.pos, self.size = state["pos"], n
         if self.prioritized:
-            self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
+            if "leaves" in state:
+                self.tree.load_leaves(state["leaves"].numpy())
+            else:
+                self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
             self.max_sigma = state["max_sigma"]
 
     def _check_width(self, width: int) -> None:

@@ -97,9 +97,12 @@ def _digest(value, h) -> None:
         for item in value:
             _digest(item, h)
     elif isinstance(value, torch.Tensor):
-        t = value.detach().cpu().contiguous()
+        t = value.detach().cpu()
         h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
-        h.update(memoryview(t.reshape(-1).view(torch.uint8).numpy()))
+        flat = t.reshape(-1)  # a view where it can be (the buffer's gigabytes are not copied to be hashed)
+        if flat.stride(0) != 1:  # e.g. an expanded or an empty tensor: its values laid out once
+            flat = torch.empty(flat.numel(), dtype=flat.dtype).copy_(flat)
+        h.update(memoryview(flat.view(torch.uint8).numpy()))
     else:  # int, float, bool, str, None: repr is exact (a float's repr round-trips)
         h.update(f"{type(value).__name__}:{value!r}".encode())
 

@@ -53,6 +53,18 @@ class SumTree:
         self._check(indices)
         return self.sums[self.capacity + indices]
 
+    def leaves(self, n: int) -> np.ndarray:
+        """A copy of the first n leaves (a buffer's filled slots): all a checkpoint needs, since every other node is
+        a sum or a minimum of them and the leaves past n are empty."""
+        return self.sums[self.capacity:self.capacity + n].copy()
+
+    def load_leaves(self, leaves: np.ndarray) -> None:
+        """Rebuild the tree from its first leaves (what `leaves` gave), the others empty: node for node, bit for bit,
+        the tree they came from (a parent is always left + right)."""
+        self.sums[:], self.mins[:] = 0.0, np.inf
+        if len(leaves):
+            self.update(np.arange(len(leaves)), np.asarray(leaves, dtype=np.float64))
+
     def update(self, indices: np.ndarray, priorities: np.ndarray) -> None:
         """Set p[indices] = priorities and repair every ancestor.
 

@@ -384,6 +384,18 @@ def test_a_checksum_covers_every_tensor_and_value_and_survives_a_save_and_a_load
     assert common.checkpoint.verified_step(tmp_path / "s.prev.pt") == 5
 
 
+def test_a_checkpoint_holds_the_filled_part_of_the_buffer_not_its_capacity(tmp_path):
+    """600 transitions in a buffer of 1e6 (PER): the checkpoint holds them and their tree's leaves, not the 1e6 rows
+    nor the 2 x 2^20 nodes of each tree (39 MB before; the networks here are a few KB)."""
+    flags = [*SMOKE, "--buffer-size", "1000000", "--replay", "per", "--model-heads", "none", "--save-model",
+             "--save-buffer", "--run-name", "s", "--eval-episodes", "0"]
+    run_in_process("maper_sac.py", tmp_path, *flags)
+    path = tmp_path / "runs" / "s" / "maper_sac.pt"
+    assert path.stat().st_size < 2_000_000, path.stat().st_size
+    buffer = torch.load(path, weights_only=True)["buffer"]
+    assert buffer["size"] == 600 and buffer["leaves"].shape == (600,) and buffer["obs"].shape[0] == 600
+
+
 def test_random_states_of_numpy_and_torch_generators_round_trip_and_a_missing_one_is_named():
     numpy_gen, torch_gen = np.random.default_rng(1), torch.Generator().manual_seed(2)
     saved = common.checkpoint.rng_states(buffer=numpy_gen, buffer_indices=torch_gen)

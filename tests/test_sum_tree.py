@@ -269,3 +269,17 @@ def test_a_transition_is_one_row_and_a_batch_reads_each_field_back():
     state = rb.state_dict()  # copies of the filled rows, not views of the whole storage
     assert all(state[name].is_contiguous() and state[name].untyped_storage().nbytes() == state[name].nbytes
                for name in rb.STORES)
+
+
+def test_a_tree_rebuilt_from_its_filled_leaves_is_the_same_tree_bit_for_bit():
+    """What a checkpoint keeps of a buffer's tree: the filled leaves; every other node comes back exactly."""
+    rng = np.random.default_rng(0)
+    tree = SumTree(1000)
+    tree.update(np.arange(700), rng.random(700))  # a batch, then single new transitions, then a batch again
+    for i in range(700, 737):
+        tree.update(np.array([i]), rng.random(1))
+    tree.update(rng.integers(0, 737, 256), rng.random(256) * 3)
+    again = SumTree(1000)
+    again.load_leaves(tree.leaves(737))
+    assert np.array_equal(again.sums, tree.sums) and np.array_equal(again.mins, tree.mins)
+    assert len(tree.leaves(737)) == 737
