@@ -6,7 +6,8 @@
 # reference.json; per cell, figure1.md/png (Figure 1's TD error and Q estimate minus return, per mode).
 # With the diagnostic's records in ${OUT}_per_squared/{td3_hopper,td3_halfcheetah} (mode per-squared, docs/results.md),
 # also its report there: cells.md with per-squared beside the sweep's modes, and aggregate_{final,mean}.md over the
-# two TD3 cells for uniform, per, per-squared and maper (complete seeds only).
+# two TD3 cells for uniform, per, per-squared and maper (complete seeds only); with the sampler experiment's records in
+# ${OUT}_sampler/{td3_hopper,td3_halfcheetah} (macn-per, maper-flat), the same over all six modes there.
 # Usage: benchmarks/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,5 +31,17 @@ if [[ -d "$DIAG/td3_hopper/records" && -d "$DIAG/td3_halfcheetah/records" ]]; th
       --reference-file "$OUT/reference.json" --out "$DIAG/aggregate_$score.md" > /dev/null
   done
   echo "wrote $DIAG/cells.md and $DIAG/aggregate_{final,mean}.md"
+fi
+SAMPLER="${OUT}_sampler"  # the 2 x 2 over the sampler (docs/results.md): macn-per and maper-flat beside the rest
+if [[ -d "$SAMPLER/td3_hopper/records" && -d "$SAMPLER/td3_halfcheetah/records" ]]; then
+  ALL=("$OUT/td3_hopper" "$OUT/td3_halfcheetah" "$DIAG/td3_hopper" "$DIAG/td3_halfcheetah" "$SAMPLER/td3_hopper"
+       "$SAMPLER/td3_halfcheetah")
+  "$PYTHON" benchmarks/cells.py --cells "${ALL[@]}" --out "$SAMPLER/cells.md" > /dev/null
+  for score in final mean; do
+    "$PYTHON" benchmarks/aggregate.py --results "${ALL[@]}" --cells --score "$score" \
+      --modes uniform per per-squared macn-per maper maper-flat --reference-file "$OUT/reference.json" \
+      --out "$SAMPLER/aggregate_$score.md" > /dev/null
+  done
+  echo "wrote $SAMPLER/cells.md and $SAMPLER/aggregate_{final,mean}.md"
 fi
 echo "wrote $OUT/cells.md, $OUT/aggregate_final.md, $OUT/aggregate_mean.md and $OUT/{cell}/figure1.md"
