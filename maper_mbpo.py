@@ -735,7 +735,7 @@ if __name__ == "__main__":
                              last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
                              epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
                              log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
-                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(**generators()),
+                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              rollout_gen=rollout_gen.get_state(),
                              real_pool=rb.state_dict() if args.save_buffer else None,
                              model_pool=pool.state_dict() if args.save_buffer else None), path)
@@ -899,9 +899,15 @@ if __name__ == "__main__":
                 save_checkpoint(global_step)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
         except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
+            error_saved = False
             if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
-                save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
-            where = checkpoint.where_stopped("maper_mbpo.py", global_step, checkpoint_path if checkpointing else None)
+                try:
+                    save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
+                    error_saved = True
+                except Exception as failed:  # e.g. after a sticky CUDA error: the first error is the one to see
+                    print(f"maper_mbpo.py: the state at the error could not be saved ({type(failed).__name__}: "
+                          f"{str(failed)[:200]})", file=sys.stderr)
+            where = checkpoint.where_stopped("maper_mbpo.py", global_step, checkpoint_path if checkpointing else None, error_saved)
             if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)

@@ -20,6 +20,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from common import DynamicLossWeights, InvalidPriorities, SumTree, checkpoint, importance_weights
+from common.buffer import host_copy
 
 gym.register_envs(ale_py)
 
@@ -245,7 +246,7 @@ class FrameReplay:
                  eps: float = 1e-6, seed: Optional[int] = None, is_weight_norm: str = "batch"):
         self.capacity, self.n_step, self.gamma, self.device = capacity, n_step, gamma, device
         self.prioritized, self.alpha, self.eps, self.is_weight_norm = prioritized, alpha, eps, is_weight_norm
-        self.frames = torch.empty((capacity, 84, 84), dtype=torch.uint8, device=device)  # pages fill as used
+        self.frames = torch.empty((capacity, 84, 84), dtype=torch.uint8, device=device)  # CPU: pages fill as used; GPU: all at once
         self.actions = np.zeros(capacity, np.int64)
         self.rewards = np.zeros(capacity, np.float32)
         self.terminals = np.zeros(capacity, bool)
@@ -299,7 +300,7 @@ class FrameReplay:
         checkpoint). The frames are copied: a view would make torch.save write the whole storage (7 GB for 1e6)."""
         n = self.size
         return dict(capacity=self.capacity, pos=self.pos, size=n, episode_step=self.episode_step, max_sigma=self.max_sigma,
-                    frames=self.frames[:n].cpu().clone(), leaves=torch.from_numpy(self.tree.leaves(n)),
+                    frames=host_copy(self.frames[:n]), leaves=torch.from_numpy(self.tree.leaves(n)),
                     **{name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS})
 
     def load_state_dict(self, state: dict) -> None:
@@ -470,8 +471,9 @@ def project_distribution(returns, discounts, next_probs, support, v_min: float, 
     b = (tz - v_min) / delta
     lower, upper = b.floor().long(), b.ceil().long()
     # b on an atom: lower == upper would give it no mass; move one of them by one atom
-    lower[(upper > 0) & (lower == upper)] -= 1
-    upper[(lower < n - 1) & (lower == upper)] += 1
+    # (arithmetic on the masks, not mask indexing: that would read the mask back from a GPU, every step)
+    lower = lower - ((upper > 0) & (lower == upper)).long()
+    upper = upper + ((lower < n - 1) & (lower == upper)).long()
     m = torch.zeros_like(next_probs)
     m.scatter_add_(1, lower, next_probs * (upper.float() - b))
     m.scatter_add_(1, upper, next_probs * (b - lower.float()))
@@ -654,7 +656,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
                              global_step=global_step, updates=updates, train_seconds=train_seconds,
                              last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
-                             window_stats=window_stats.cpu(), rng=checkpoint.rng_states(**generators()),
+                             window_stats=window_stats.cpu(), rng=checkpoint.rng_states(device, **generators()),
                              beta_horizon=beta_horizon, replay=rb.state_dict() if args.save_buffer else None), path)
 
     if args.track:
@@ -786,10 +788,16 @@ if __name__ == "__main__":
                 save_checkpoint(global_step)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
         except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
+            error_saved = False
             if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
-                save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
+                try:
+                    save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
+                    error_saved = True
+                except Exception as failed:  # e.g. after a sticky CUDA error: the first error is the one to see
+                    print(f"maper_rainbow.py: the state at the error could not be saved ({type(failed).__name__}: "
+                          f"{str(failed)[:200]})", file=sys.stderr)
             where = checkpoint.where_stopped("maper_rainbow.py", global_step,
-                                             checkpoint_path if checkpointing else None)
+                                             checkpoint_path if checkpointing else None, error_saved)
             if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)

@@ -526,7 +526,7 @@ if __name__ == "__main__":
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
                              log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
-                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(**generators()),
+                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              buffer=rb.state_dict() if args.save_buffer else None,
                              fast_buffer=fast_rb.state_dict() if args.save_buffer and args.replay == "lfiw" else None),
                         path)
@@ -683,9 +683,15 @@ if __name__ == "__main__":
                 save_checkpoint(iteration)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
         except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
+            error_saved = False
             if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
-                save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path))
-            where = checkpoint.where_stopped("maper_sac.py", global_step, checkpoint_path if checkpointing else None)
+                try:
+                    save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path))
+                    error_saved = True
+                except Exception as failed:  # e.g. after a sticky CUDA error: the first error is the one to see
+                    print(f"maper_sac.py: the state at the error could not be saved ({type(failed).__name__}: "
+                          f"{str(failed)[:200]})", file=sys.stderr)
+            where = checkpoint.where_stopped("maper_sac.py", global_step, checkpoint_path if checkpointing else None, error_saved)
             if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None
             print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)

@@ -169,7 +169,7 @@ def run_subprocess(command: list, cwd: str, log: str, threads: int, running: dic
             signal.signal(s, handler)
         if running is not None:
             running.pop(process.pid, None)
-    return dict(returncode=code, where=environment())
+    return dict(returncode=code, where=environment(gpu="--no-cuda" not in command))
 
 
 def usable_cpus() -> int:
@@ -290,8 +290,9 @@ def git_commit() -> str:
 PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "mujoco", "ale-py", "tyro")
 
 
-def environment(packages: tuple = PACKAGES) -> dict:
-    """Where the runs ran: versions of python and of the packages the scripts use, host, CPU, device."""
+def environment(packages: tuple = PACKAGES, gpu: bool = True) -> dict:
+    """Where the runs ran: versions of python and of the packages the scripts use, host, CPU, and the device the run
+    used (its GPU's name, or "cpu" when there is none or the run was given --no-cuda)."""
     from importlib.metadata import PackageNotFoundError, version
 
     def installed(name):
@@ -303,7 +304,7 @@ def environment(packages: tuple = PACKAGES) -> dict:
     cuda = torch.cuda.is_available()
     return dict(python=platform.python_version(), packages={name: installed(name) for name in packages},
                 host=socket.gethostname(), platform=platform.platform(), cpus=os.cpu_count(),
-                device=torch.cuda.get_device_name(0) if cuda else "cpu")
+                device=torch.cuda.get_device_name(0) if cuda and gpu else "cpu")
 
 
 # the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone

@@ -41,7 +41,7 @@ def main():
     args = parser.parse_args()
     rows = []
     for path in sorted(args.results.glob("runs/*/maper_sac.pt")):
-        state = torch.load(path, weights_only=True)
+        state = torch.load(path, map_location="cpu", weights_only=True)
         obs = state["buffer"]["obs"].numpy()[args.skip:]  # [cos theta, sin theta, theta_dot], in order of storing
         theta = np.arctan2(obs[:, 1], obs[:, 0])
         quarter = np.abs(theta)

@@ -33,6 +33,12 @@ def importance_weights(priorities: np.ndarray, min_priority: float, beta: float,
     raise ValueError(f"unknown importance-weight normalisation {norm!r}; choose from {IS_WEIGHT_NORMS}")
 
 
+def host_copy(t: torch.Tensor) -> torch.Tensor:
+    """A compact copy of `t` on the CPU, made once: a view would make torch.save write the whole storage, and a GPU
+    tensor's trip to the host is already a copy (`.cpu().clone()` would copy it twice)."""
+    return t.clone(memory_format=torch.contiguous_format) if t.device.type == "cpu" else t.cpu()
+
+
 class InvalidPriorities(Diverged):
     """A NaN, infinite or negative priority was handed back: the network has diverged."""
 
@@ -111,8 +117,7 @@ class ReplayBuffer:
         """The filled slots, the write position and the priorities, as tensors on the CPU (for a
         checkpoint; the sampling generators' states are saved with the run's other random states)."""
         state = dict(capacity=self.capacity, pos=self.pos, size=self.size,
-                     **{name: getattr(self, name)[: self.size].cpu().clone(memory_format=torch.contiguous_format)
-                        for name in self.STORES})  # copies: a view would save the whole storage
+                     **{name: host_copy(getattr(self, name)[: self.size]) for name in self.STORES})
         if self.prioritized:  # the filled slots' leaves alone (the tree of a 1e6 buffer is 32 MB when empty)
             state.update(leaves=torch.from_numpy(self.tree.leaves(self.size)), max_sigma=self.max_sigma)
         return state

@@ -23,6 +23,7 @@ import math
 import os
 import random
 import signal
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -53,17 +54,36 @@ def _set_state(g, state) -> None:
         g.bit_generator.state = state
 
 
-def rng_states(**generators: np.random.Generator | torch.Generator) -> dict:
-    """The global random states (Python, numpy, torch on CPU and CUDA) and those of the named generators
-    (numpy or torch)."""
+def rng_states(device: torch.device | str = "cpu", **generators: np.random.Generator | torch.Generator) -> dict:
+    """The global random states (Python, numpy, torch on CPU, and on the run's own GPU when `device` is one) and those
+    of the named generators (numpy or torch)."""
     legacy = np.random.get_state(legacy=False)
     state = dict(python=random.getstate(), torch=torch.get_rng_state(),
                  numpy=dict(legacy, state=dict(key=torch.from_numpy(legacy["state"]["key"].astype(np.int64)),
                                                pos=int(legacy["state"]["pos"]))),
                  generators={name: _state(g) for name, g in generators.items()})
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
+    if torch.device(device).type == "cuda":  # the run's device only: a resume may see fewer GPUs, or none
+        state["cuda"] = torch.cuda.get_rng_state(device)
     return state
+
+
+_SAID = set()  # the reseeding lines already printed (a resume restores the states twice)
+
+
+def _set_or_reseed(name: str, g, state) -> None:
+    """Restore a generator's saved state; a torch generator whose state was made on another kind of device (a CUDA
+    generator's 16 bytes against a CPU generator's 5,056, or back: the run moved between --cuda and --no-cuda) cannot
+    take it, and is seeded from that state instead, with one line saying so."""
+    if isinstance(g, torch.Generator) and g.get_state().numel() != state.numel():
+        seed = int.from_bytes(hashlib.sha256(state.numpy().tobytes()).digest()[:8], "little")
+        g.manual_seed(seed)
+        if name not in _SAID:
+            _SAID.add(name)
+            print(f"checkpoint: the random state of {name} was saved on another kind of device ({g.device.type} "
+                  f"here): reseeded from it, so this resume is not the run an uninterrupted one would be",
+                  file=sys.stderr, flush=True)
+        return
+    _set_state(g, state)
 
 
 def set_rng_states(state: dict, **generators: np.random.Generator | torch.Generator) -> None:
@@ -77,10 +97,10 @@ def set_rng_states(state: dict, **generators: np.random.Generator | torch.Genera
     legacy = state["numpy"]
     np.random.set_state(dict(legacy, state=dict(key=legacy["state"]["key"].numpy().astype(np.uint32),
                                                 pos=legacy["state"]["pos"])))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+    if isinstance(state.get("cuda"), torch.Tensor) and torch.cuda.is_available():  # the run's GPU, if it has one now
+        torch.cuda.set_rng_state(state["cuda"])  # (a list: every GPU's, from older checkpoints; not restored)
     for name, g in generators.items():
-        _set_state(g, state["generators"][name])
+        _set_or_reseed(name, g, state["generators"][name])
 
 
 def _digest(value, h) -> None:
@@ -146,6 +166,15 @@ def error_path(path) -> str:
     return str(path.with_name(path.stem + ".error" + path.suffix))
 
 
+def _on_cpu(value):
+    """`value` (a checkpoint's dict) with every tensor on the CPU (a CPU tensor as it is, not copied)."""
+    if isinstance(value, dict):
+        return {k: _on_cpu(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_on_cpu(v) for v in value) if not hasattr(value, "_fields") else value
+    return value.detach().cpu() if isinstance(value, torch.Tensor) else value
+
+
 def previous_path(path) -> str:
     """Where the good state before the last one is kept, beside the checkpoint `path`: {script}.prev.pt."""
     path = Path(path)
@@ -159,7 +188,7 @@ def save(state: dict, path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    state = dict(state, format=FORMAT)
+    state = _on_cpu(dict(state, format=FORMAT))  # readable on a machine with no GPU
     with open(tmp, "wb") as f:
         torch.save(dict(state, checksum=checksum(state)), f)
         f.flush()
@@ -292,11 +321,12 @@ class StopSignals:
         return 128 + signal.Signals[self.received].value
 
 
-def where_stopped(script: str, step: int, path) -> str:
+def where_stopped(script: str, step: int, path, error_saved: bool = True) -> str:
     """The line a run that stopped on an error prints: the step, and (with checkpoints on, `path` given) which
-    file holds the state at the error and which the last good state."""
+    file holds the state at the error (unless it could not be saved) and which the last good state."""
     where = f"{script}: stopped at step {step}"
     if path is None:
         return where
     good = f"the last good checkpoint in {path}" if os.path.exists(path) else "no good checkpoint before it"
-    return f"{where}; the state at the error in {error_path(path)}, {good}"
+    at_error = f"the state at the error in {error_path(path)}" if error_saved else "the state at the error not saved"
+    return f"{where}; {at_error}, {good}"
