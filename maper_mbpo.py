@@ -439,7 +439,7 @@ def train_model(model: Ensemble, optimizer, inputs, targets, args: Args, rng: np
     params = [*model.weights, *model.biases]
     best = torch.full((size,), float("inf"), device=inputs.device)  # as MBPO: the first epoch always counts
     best_params = [p.detach().clone() for p in params]
-    epoch, stale, train_nll = 0, 0, float("nan")
+    epoch, stale, nll_sum = 0, 0, None
     while stale <= args.model_patience and (args.model_max_epochs is None or epoch < args.model_max_epochs):
         boot = torch.gather(boot, 1, torch.argsort(torch.rand(boot.shape, device=boot.device), 1))  # reshuffle rows
         nll_sum = torch.zeros((), device=inputs.device)
@@ -450,15 +450,14 @@ def train_model(model: Ensemble, optimizer, inputs, targets, args: Args, rng: np
             loss.backward()
             optimizer.step()
             nll_sum += nll.detach() * idx.shape[1]
-        train_nll = nll_sum.item() / len(train)
         epoch += 1
         errors = holdout_errors(model, x_hold, y_hold)
         improved = errors < 0.99 * best  # (best - error) / best > 1%
-        if improved.any():
+        if improved.any():  # the epoch's one read-back: the patience counter needs it
             best = torch.where(improved, errors, best)
-            with torch.no_grad():
+            with torch.no_grad():  # the improved members' parameters, without mask indexing (no read-back)
                 for p, saved in zip(params, best_params):
-                    saved[improved] = p[improved]
+                    saved.copy_(torch.where(improved.view(-1, *[1] * (p.dim() - 1)), p, saved))
             stale = 0
         else:
             stale += 1
@@ -466,6 +465,7 @@ def train_model(model: Ensemble, optimizer, inputs, targets, args: Args, rng: np
         for p, saved in zip(params, best_params):
             p.copy_(saved)
     elites = torch.argsort(best)[: args.num_elites]
+    train_nll = nll_sum.item() / len(train) if nll_sum is not None else float("nan")  # the last epoch's, read once
     return elites, train_nll, best[elites].mean().item(), epoch
 
 
@@ -504,6 +504,9 @@ def rollout(model: Ensemble, elites, actor, rb: ReplayBuffer, pool: ReplayBuffer
     return stored
 
 
+RESIZE_CHUNK = 1 << 16  # rows copied at once when the model pool is resized
+
+
 def resized(pool: ReplayBuffer, capacity: int) -> ReplayBuffer:
     """A model pool of a new capacity holding the newest transitions of `pool` and their priorities
     (the rollout horizon changed, and with it the room that --model-retain-epochs epochs need)."""
@@ -512,8 +515,12 @@ def resized(pool: ReplayBuffer, capacity: int) -> ReplayBuffer:
     new.rng, new.index_rng = pool.rng, pool.index_rng
     keep = min(len(pool), capacity)
     slots = (pool.pos - keep + np.arange(keep)) % pool.capacity  # oldest kept first
-    index = torch.from_numpy(slots).to(pool.device)
-    new.add(pool.obs[index], pool.next_obs[index], pool.actions[index], pool.rewards[index], pool.terminations[index])
+    # row by row into the new storage, a chunk at a time: the old pool, the new one and one chunk in memory at once
+    # (gathering every field and concatenating them would hold ~4 pools: past a GPU's memory late in a Humanoid run)
+    for start in range(0, keep, RESIZE_CHUNK):
+        rows = torch.from_numpy(slots[start:start + RESIZE_CHUNK]).to(pool.device)
+        new.storage[start:start + len(rows)] = pool.storage.index_select(0, rows)
+    new.pos, new.size = keep % capacity, keep
     if pool.prioritized:
         new.tree.update(np.arange(keep), pool.tree[slots])
         new.max_sigma = pool.max_sigma

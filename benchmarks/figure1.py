@@ -15,6 +15,10 @@ or with --from-records, the runs' records in --out/records: their learning signa
 smoothed a little more there.
 
   python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
+
+The records of benchmarks/results/sac_humanoid_fig1 were made before records kept the learning signals, so that
+folder's figure is rebuilt only from its runs' TensorBoard folders (not committed): run its sweep again; the
+continuous-control cells' (benchmarks/results/cc150k/*) rebuild from their records.
 """
 
 import argparse
@@ -121,8 +125,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, required=True, help="a benchmarks/run.py results folder")
     parser.add_argument("--smooth", type=int, default=10, help="update windows in the moving average of panel (b)")
-    parser.add_argument("--at", type=int, nargs="*", default=[50_000, 100_000, 150_000],
-                        help="env steps at which figure1.md gives the TD error and Q estimate minus discounted return")
+    parser.add_argument("--at", type=int, nargs="*", default=None,
+                        help="env steps at which figure1.md gives the TD error and Q estimate minus discounted return; "
+                             "default: a third, two thirds and all of the runs' length (50k, 100k, 150k for 150k steps)")
     parser.add_argument("--warmup", type=int, default=10_000,
                         help="env steps after the first logged TD error before its peak is sought (the spike as learning starts)")
     parser.add_argument("--from-records", action="store_true",
@@ -133,7 +138,15 @@ def main():
     from_records = args.from_records or not (args.out / "runs").is_dir()
     runs = read_records(args.out) if from_records else read_runs(args.out)
     if not runs:
+        if from_records and any((args.out / "records").glob("*.json")):
+            parser.error(f"the records in {args.out / 'records'} hold no learning signals (`learning`: records made "
+                         "before run.py kept them, or of runs that did not finish); figure1.py needs those, or the runs' "
+                         f"TensorBoard folders in {args.out / 'runs'}, which are not committed: run the sweep again")
         parser.error(f"no finished runs in {args.out / ('records' if from_records else 'runs')}")
+    if args.at is None:  # a third, two thirds and the end of the longest run
+        last = max(int(steps[-1]) for seed_runs in runs.values() for scalars in seed_runs
+                   for tag, (steps, _) in scalars.items() if tag in ("eval/q_estimate", "losses/td_error") and len(steps))
+        args.at = [round(last / 3), round(2 * last / 3), last]
 
     import matplotlib
 

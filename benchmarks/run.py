@@ -337,11 +337,11 @@ def mean_std(values) -> str:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--script", required=True, help="e.g. maper_sac.py")
-    parser.add_argument("--env-ids", nargs="+", required=True)
-    parser.add_argument("--modes", nargs="+", default=["uniform", "per", "maper"], help=f"from {sorted(MODES)}")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
-    parser.add_argument("--total-timesteps", type=int, required=True)
+    parser.add_argument("--script", help="e.g. maper_sac.py (required, but with --report-only: see there)")
+    parser.add_argument("--env-ids", nargs="+", help="(required, but with --report-only)")
+    parser.add_argument("--modes", nargs="+", default=None, help=f"from {sorted(MODES)}; default: uniform per maper")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default: 1 2 3")
+    parser.add_argument("--total-timesteps", type=int, help="(required, but with --report-only)")
     parser.add_argument("--extra", default="", help="flags passed to every run, as one string")
     parser.add_argument("--workers", type=int, default=usable_cpus(),
                         help="runs at once (1 for timings); default: the CPUs this process may run on")
@@ -349,7 +349,10 @@ def main():
     parser.add_argument("--out", type=Path, required=True, help="folder for runs/, logs/ and the results")
     parser.add_argument("--threshold", type=float, default=None,
                         help="also report the first env step at which eval/episodic_return reached this")
-    parser.add_argument("--report-only", action="store_true", help="read the runs already in --out, run nothing")
+    parser.add_argument("--report-only", action="store_true",
+                        help="read the runs already in --out, run nothing; without --script, --env-ids and "
+                             "--total-timesteps, report every record in --out as the command that made it (one script "
+                             "and budget), narrowed by --modes and --seeds when given")
     parser.add_argument("--backend", choices=["local", "ray", "slurm"], default="local",
                         help="where runs go: subprocesses here (local), Ray tasks, or Slurm jobs through submitit. "
                              "On a cluster --out and this repository must be at the same path on every node")
@@ -374,6 +377,28 @@ def main():
                         help="remove a run's checkpoint once the run has finished (checkpoints kept only to survive "
                              "interruptions, e.g. Rainbow's 0.7 GB with --save-buffer)")
     args = parser.parse_args()
+    from_records = None in (args.script, args.env_ids, args.total_timesteps)
+    if from_records and not args.report_only:
+        parser.error("the following arguments are required: --script, --env-ids, --total-timesteps (--report-only "
+                     "alone reads them from the records in --out)")
+    recorded = []
+    if from_records:  # the runs are the records' own commands
+        recorded = [json.loads(p.read_text()) for p in sorted((args.out / "records").glob("*.json"))]
+        recorded = [r for r in recorded if (args.modes is None or r["mode"] in args.modes)
+                    and (args.seeds is None or int(r["seed"]) in args.seeds)]
+        if not recorded:
+            parser.error(f"no records in {args.out / 'records'} to report (of --modes and --seeds, where given)")
+        kinds = {(flags_of(r["command"])["script"][0], tuple(flags_of(r["command"]).get("--total-timesteps", [])))
+                 for r in recorded}
+        if len(kinds) > 1:
+            parser.error(f"the records in {args.out / 'records'} were made by {len(kinds)} commands (script, budget: "
+                         f"{sorted(kinds)}); give --script, --env-ids and --total-timesteps, or --modes")
+        args.script, args.total_timesteps = kinds.pop()[0], None
+        args.env_ids = sorted({r["env_id"] for r in recorded})
+        order = lambda m: list(MODES).index(m) if m in MODES else len(MODES)  # noqa: E731 (a peer's, e.g. sb3: refused below)
+        args.modes = args.modes or sorted({r["mode"] for r in recorded}, key=order)
+        args.seeds = args.seeds or sorted({int(r["seed"]) for r in recorded})
+    args.modes, args.seeds = args.modes or ["uniform", "per", "maper"], args.seeds or [1, 2, 3]
     unknown = [m for m in args.modes if m not in MODES]
     if unknown:
         parser.error(f"unknown modes {unknown}; choose from {sorted(MODES)}")
@@ -390,7 +415,11 @@ def main():
     (out / "records").mkdir(exist_ok=True)
     (out / "locks").mkdir(exist_ok=True)
     runs = []  # seeds outer, modes inner: interleaved in time
-    for env_id in args.env_ids:
+    for r in recorded:  # --report-only of the records as they are: each run's command is its record's
+        name = f"{r['env_id'].replace('/', '_')}__{r['mode']}__{r['seed']}"
+        runs.append(dict(env_id=r["env_id"], mode=r["mode"], seed=int(r["seed"]), name=name,
+                         command=shlex.split(r["command"])))
+    for env_id in args.env_ids if not from_records else ():
         for seed in args.seeds:
             for mode in args.modes:
                 name = f"{env_id.replace('/', '_')}__{mode}__{seed}"

@@ -216,6 +216,25 @@ def test_resized_pool_keeps_the_newest_transitions_and_their_priorities():
     assert smaller.max_sigma == pool.max_sigma
 
 
+
+def test_a_resize_in_chunks_gives_the_pool_that_adding_every_kept_transition_gives(monkeypatch):
+    """The chunked copy (3 rows at a time here) against the plain rebuild: the same rows, positions and tree."""
+    pool = filled(8, 8, reward=0.0)
+    pool.add(np.random.default_rng(0).random((5, 2)), np.zeros((5, 2)), np.zeros((5, 1)), np.arange(5.0), np.zeros(5))
+    pool.update_priorities(np.arange(8), np.arange(8, dtype=float))
+    monkeypatch.setattr(mbpo, "RESIZE_CHUNK", 3)
+    for capacity in (5, 8, 20):
+        chunked = mbpo.resized(pool, capacity)
+        keep = min(len(pool), capacity)
+        slots = (pool.pos - keep + np.arange(keep)) % pool.capacity
+        plain = ReplayBuffer(capacity, (2,), (1,), torch.device("cpu"), True, pool.alpha, pool.eps)
+        index = torch.from_numpy(slots)
+        plain.add(pool.obs[index], pool.next_obs[index], pool.actions[index], pool.rewards[index], pool.terminations[index])
+        plain.tree.update(np.arange(keep), pool.tree[slots])
+        assert torch.equal(chunked.storage, plain.storage) and (chunked.pos, chunked.size) == (plain.pos, plain.size)
+        assert np.array_equal(chunked.tree.sums, plain.tree.sums) and np.array_equal(chunked.tree.mins, plain.tree.mins)
+
+
 @pytest.mark.parametrize("flags,message", [
     (["--env-id", "CartPole-v1"], "no termination function"),
     (["--env-id", "HopperBulletEnv-v0"], "Supported: Ant-v4"),

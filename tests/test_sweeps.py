@@ -323,10 +323,19 @@ def test_the_record_is_written_before_delete_checkpoints_removes_the_checkpoint(
     assert seen == [True] and not saved.exists() and record(tmp_path)["status"] == "finished"
 
 
-def corrupt(path, at=0.6, length=4000):
-    """4,000 bytes of 0xff written into a file, `at` of the way in (inside the tensor data of a checkpoint)."""
+def corrupt(path, length=4000):
+    """Up to 4,000 bytes of 0xff written into the middle of a checkpoint's largest tensor (its data, not the zip's
+    headers: the file still reads, only its content is wrong)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        info = max((i for i in archive.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
     data = bytearray(path.read_bytes())
-    start = int(len(data) * at)
+    name_length, extra_length = int.from_bytes(data[info.header_offset + 26:info.header_offset + 28], "little"), \
+        int.from_bytes(data[info.header_offset + 28:info.header_offset + 30], "little")
+    first = info.header_offset + 30 + name_length + extra_length  # the local header, then the stored bytes
+    length = min(length, info.file_size // 2)
+    start = first + info.file_size // 2 - length // 2
     data[start:start + length] = b"\xff" * length
     path.write_bytes(bytes(data))
 
@@ -407,3 +416,17 @@ def test_a_stopped_ray_sweep_stops_its_runs_and_waits_for_their_checkpoints(tmp_
     stopped = record(tmp_path)
     assert stopped["status"] == "interrupted" and stopped["returncode"] == 143
     assert 0 < torch.load(checkpoint, weights_only=True)["global_step"] < STOPPED_STEPS
+
+
+def test_a_report_of_a_folder_needs_only_the_folder(tmp_path):
+    """--report-only with no --script, --env-ids or --total-timesteps: the records' own commands are the runs."""
+    write_record(tmp_path, NAME)
+    write_record(tmp_path, "Pendulum-v1__maper__1", curve=[[300, -500.0]])
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--report-only", "--out", str(tmp_path)],
+                            cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    table = (tmp_path / "results.md").read_text()
+    assert "| Pendulum-v1 | per | 1/1 | -1000.0 |" in table and "| Pendulum-v1 | maper | 1/1 | -500.0 |" in table
+    refused = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--out", str(tmp_path)], cwd=ROOT,
+                             capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "--report-only alone reads them" in refused.stderr
