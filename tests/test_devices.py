@@ -144,9 +144,10 @@ class CountSyncs(TorchFunctionMode):
         return func(*args, **(kwargs or {}))
 
 
-# 400 env steps after learning starts and 1,600 gradient steps: a site that ran once per gradient step ran 1,600 times,
-# one per env step (the action to the env, the transition into the buffer) 400
-SYNC_RUN = [*SMOKE, "--gradient-steps", "200", "--loss-window", "200", "--eval-episodes", "0", "--run-name", "s"]
+# 100 env steps after learning starts and 400 gradient steps (bursts of 200 at steps 250 and 300): a site that ran once
+# per gradient step ran 400 times, one per env step (the action to the env, the transition into the buffer) 100
+SYNC_RUN = [*SMOKE, "--total-timesteps", "300", "--gradient-steps", "200", "--loss-window", "200", "--eval-episodes", "0",
+            "--run-name", "s"]
 
 
 @pytest.mark.parametrize("script", ["maper_sac.py", "maper_td3.py"])
@@ -159,10 +160,10 @@ def test_the_gradient_step_reads_back_from_the_device_only_what_the_maths_needs(
     counter = CountSyncs()
     with counter:
         run_in_process(script, tmp_path, *SYNC_RUN, "--replay", replay, "--model-heads", heads)
-    per_step = {site for site, n in counter.sites.items() if n >= 1600}
+    per_step = {site for site, n in counter.sites.items() if n >= 400}
     assert per_step == allowed, counter.sites.most_common(8)
     # one read-back a step, .cpu() then .numpy()
-    assert counter.sites["buffer.py:update_priorities"] == (0 if replay == "uniform" else 2 * 1600)
+    assert counter.sites["buffer.py:update_priorities"] == (0 if replay == "uniform" else 2 * 400)
 
 
 def test_a_run_checkpointed_on_a_gpu_resumes_on_the_cpu_with_one_line(tmp_path):
