@@ -784,6 +784,8 @@ if __name__ == "__main__":
                         pool = resized(pool, model_pool_capacity(args, h))
                     rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
                             rollout_gen)
+                    if device.type == "cuda":  # the rollouts' kernels done before their time is read
+                        torch.cuda.synchronize(device)
                     seconds["model_training"] += t1 - t0
                     seconds["rollouts"] += time.time() - t1
                     writer.add_scalar("losses/model_train_loss", train_nll, global_step)

@@ -656,6 +656,8 @@ if __name__ == "__main__":
                             gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
                             writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
                             window_stats.zero_()
+                    if device.type == "cuda":  # the burst's kernels done before its time is read (once a burst)
+                        torch.cuda.synchronize(device)
                     train_seconds += time.time() - burst_start
 
                 if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
