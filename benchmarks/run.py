@@ -600,13 +600,14 @@ def main():
 def resume_point(name: str, saved: Path) -> tuple:
     """The checkpoint a run goes on from and its step: the last good one (`saved`), or, when that is shown to be bad,
     the good state before it; (None, None) when there is neither. A checkpoint shown to be bad (unreadable, or its
-    content not matching its checksum) is renamed {script}.corrupt.pt beside it, for a look, and said so; one that
+    content not matching its checksum) is renamed {script}.corrupt.pt (or .prev.corrupt.pt) beside it, for a look, and
+    said so; one that
     cannot be read now (an I/O error) raises OSError and is left as it is."""
     for path in (saved, Path(previous_path(saved))):
         try:
             step = verified_step(path)
         except CheckpointError as e:
-            aside = path.with_name(f"{saved.stem}.corrupt{path.suffix}")
+            aside = path.with_name(f"{path.stem}.corrupt{path.suffix}")  # maper_sac.corrupt.pt, maper_sac.prev.corrupt.pt
             path.replace(aside)
             print(f"{name}: {e}: moved to {aside}", flush=True)
             continue

@@ -359,7 +359,8 @@ def test_a_corrupt_checkpoint_is_never_resumed_from_the_driver_falls_back_or_sta
     result = sweep(tmp_path, steps=400, extra=extra)
     assert result.stdout.count("is corrupt") == 2 and "starting afresh" in result.stdout, result.stdout
     aside = list((tmp_path / "set-aside").iterdir())
-    assert len(aside) == 1 and (aside[0] / "maper_sac.corrupt.pt").exists() and any(aside[0].glob("events.*"))
+    assert len(aside) == 1 and any(aside[0].glob("events.*"))  # both corrupt files kept, each under its own name
+    assert (aside[0] / "maper_sac.corrupt.pt").exists() and (aside[0] / "maper_sac.prev.corrupt.pt").exists()
     assert record(tmp_path)["resumed_from"] is None and record(tmp_path)["status"] == "finished"
 
 
