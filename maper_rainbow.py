@@ -788,14 +788,9 @@ if __name__ == "__main__":
                 save_checkpoint(global_step)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
         except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
-            error_saved = False
-            if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
-                try:
-                    save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path))
-                    error_saved = True
-                except Exception as failed:  # e.g. after a sticky CUDA error: the first error is the one to see
-                    print(f"maper_rainbow.py: the state at the error could not be saved ({type(failed).__name__}: "
-                          f"{str(failed)[:200]})", file=sys.stderr)
+            # the last good checkpoint stays, for --resume and run.py's retries
+            error_saved = checkpointing and checkpoint.save_at_error(
+                lambda: save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path)), "maper_rainbow.py")
             where = checkpoint.where_stopped("maper_rainbow.py", global_step,
                                              checkpoint_path if checkpointing else None, error_saved)
             if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback

@@ -634,14 +634,9 @@ if __name__ == "__main__":
                 save_checkpoint(iteration)
                 print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
         except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
-            error_saved = False
-            if checkpointing:  # the last good checkpoint stays, for --resume and run.py's retries
-                try:
-                    save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path))
-                    error_saved = True
-                except Exception as failed:  # e.g. after a sticky CUDA error: the first error is the one to see
-                    print(f"maper_td3.py: the state at the error could not be saved ({type(failed).__name__}: "
-                          f"{str(failed)[:200]})", file=sys.stderr)
+            # the last good checkpoint stays, for --resume and run.py's retries
+            error_saved = checkpointing and checkpoint.save_at_error(
+                lambda: save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path)), "maper_td3.py")
             where = checkpoint.where_stopped("maper_td3.py", global_step, checkpoint_path if checkpointing else None, error_saved)
             if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {e}") from None

@@ -321,6 +321,18 @@ class StopSignals:
         return 128 + signal.Signals[self.received].value
 
 
+def save_at_error(save, script: str) -> bool:
+    """Call `save()`, which writes the state at an error to its own file, and say whether it did: when that fails too
+    (after a sticky CUDA error, say), one line says so and the first error is still the one the run ends with."""
+    try:
+        save()
+        return True
+    except Exception as failed:
+        print(f"{script}: the state at the error could not be saved ({type(failed).__name__}: {str(failed)[:200]})",
+              file=sys.stderr)
+        return False
+
+
 def where_stopped(script: str, step: int, path, error_saved: bool = True) -> str:
     """The line a run that stopped on an error prints: the step, and (with checkpoints on, `path` given) which
     file holds the state at the error (unless it could not be saved) and which the last good state."""

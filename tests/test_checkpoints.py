@@ -417,3 +417,16 @@ def test_a_stop_signal_is_noted_once_and_only_ctrl_c_after_it_stops_at_once():
             "    os.kill(os.getpid(), signal.SIGINT)\n    time.sleep(2)\n    print('not stopped', flush=True)\n")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert result.stdout == "SIGUSR2 140\n" and result.returncode == -signal.SIGINT, (result.stdout, result.stderr)
+
+
+def test_an_error_state_that_cannot_be_saved_does_not_hide_the_first_error(capsys):
+    """After a sticky CUDA error the error checkpoint's own copy raises too: one line says so, and the run's line
+    names the first error's state as not saved (the script then raises the first error, not this one)."""
+    def sticky():
+        raise RuntimeError("CUDA error: device-side assert triggered")
+
+    assert common.checkpoint.save_at_error(sticky, "maper_sac.py") is False
+    assert common.checkpoint.save_at_error(lambda: None, "maper_sac.py") is True
+    assert "maper_sac.py: the state at the error could not be saved (RuntimeError: CUDA error" in capsys.readouterr().err
+    line = common.checkpoint.where_stopped("maper_sac.py", 7, "runs/r/maper_sac.pt", error_saved=False)
+    assert line.startswith("maper_sac.py: stopped at step 7; the state at the error not saved, ")
