@@ -37,10 +37,14 @@ if [[ -d "$SAMPLER/td3_hopper/records" && -d "$SAMPLER/td3_halfcheetah/records" 
   ALL=("$OUT/td3_hopper" "$OUT/td3_halfcheetah" "$DIAG/td3_hopper" "$DIAG/td3_halfcheetah" "$SAMPLER/td3_hopper"
        "$SAMPLER/td3_halfcheetah")
   "$PYTHON" benchmarks/cells.py --cells "${ALL[@]}" --out "$SAMPLER/cells.md" > /dev/null
+  SIX=(uniform per per-squared maper)  # and each new mode once both cells have a run of it
+  for mode in macn-per maper-flat; do
+    if compgen -G "$SAMPLER/td3_hopper/records/*__${mode}__*.json" > /dev/null &&
+       compgen -G "$SAMPLER/td3_halfcheetah/records/*__${mode}__*.json" > /dev/null; then SIX+=("$mode"); fi
+  done
   for score in final mean; do
-    "$PYTHON" benchmarks/aggregate.py --results "${ALL[@]}" --cells --score "$score" \
-      --modes uniform per per-squared macn-per maper maper-flat --reference-file "$OUT/reference.json" \
-      --out "$SAMPLER/aggregate_$score.md" > /dev/null
+    "$PYTHON" benchmarks/aggregate.py --results "${ALL[@]}" --cells --score "$score" --modes "${SIX[@]}" \
+      --reference-file "$OUT/reference.json" --out "$SAMPLER/aggregate_$score.md" > /dev/null
   done
   echo "wrote $SAMPLER/cells.md and $SAMPLER/aggregate_{final,mean}.md"
 fi
