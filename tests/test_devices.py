@@ -182,3 +182,47 @@ def test_a_run_checkpointed_on_a_gpu_resumes_on_the_cpu_with_one_line(tmp_path):
     result = run_script("maper_sac.py", tmp_path, *flags, "--total-timesteps", "400", "--resume", str(path))
     assert result.stderr.count("the random state of buffer_indices was saved on another kind of device") == 1
     assert "Traceback" not in result.stderr and "done: 400 steps" in result.stderr
+
+
+def _line_of(script: str, *fragments: str) -> str:
+    """The counter's name for the module-level line of `script` that holds every fragment."""
+    lines = (ROOT / script).read_text().splitlines()
+    found = [i + 1 for i, line in enumerate(lines) if all(f in line for f in fragments)]
+    assert len(found) == 1, (script, fragments, found)
+    return f"{script}:line {found[0]}"
+
+
+@pytest.mark.parametrize("replay,heads", [("uniform", "none"), ("maper", "both")])  # per reads back as maper does
+def test_mbpos_sac_update_reads_back_only_the_new_priorities(tmp_path, replay, heads):
+    """MBPO's SAC update (tests/test_mbpo.py's smoke run with 4 updates per step: 1,600 updates, 400 env steps after
+    learning starts, each reading its action back twice, the model trained 4 times): no read-back under uniform
+    replay; PER and MaPER read the batch's new priorities back once, one line for both pools (.cpu(), .numpy())."""
+    from test_mbpo import SMOKE as MBPO_SMOKE
+
+    flags = list(MBPO_SMOKE)
+    flags[flags.index("--updates-per-step") + 1] = "4"
+    counter = CountSyncs()
+    with counter:
+        run_in_process("maper_mbpo.py", tmp_path, *flags, "--eval-episodes", "0", "--run-name", "s",
+                       "--replay", replay, "--model-heads", heads)
+    per_update = {site for site, n in counter.sites.items() if n >= 1600}
+    readback = _line_of("maper_mbpo.py", "sigma = priorities(", ".cpu().numpy()")
+    assert per_update == (set() if replay == "uniform" else {readback}), counter.sites.most_common(8)
+    assert counter.sites[readback] == (0 if replay == "uniform" else 2 * 1600)
+
+
+@pytest.mark.parametrize("replay,heads", [("maper", "both")])  # uniform: the act's read-back alone
+def test_rainbows_gradient_step_reads_back_only_the_action_and_the_new_priorities(tmp_path, replay, heads):
+    """Rainbow (tests/test_rainbow.py's smoke run: 200 env steps after learning starts, one gradient step each): one
+    read-back per env step for the greedy action the env needs, and under PER/MaPER one for the new priorities; the
+    once-per-window gradient norms and losses do not reach the budget."""
+    from test_rainbow import SMOKE as RAINBOW_SMOKE
+
+    counter = CountSyncs()
+    with counter:
+        run_in_process("maper_rainbow.py", tmp_path, *RAINBOW_SMOKE, "--eval-episodes", "0", "--run-name", "s",
+                       "--replay", replay, "--model-heads", heads)
+    per_step = {site for site, n in counter.sites.items() if n >= 200}
+    allowed = {"maper_rainbow.py:act"} | ({"maper_rainbow.py:update_priorities"} if replay != "uniform" else set())
+    assert per_step == allowed, counter.sites.most_common(8)
+    assert counter.sites["maper_rainbow.py:update_priorities"] == (0 if replay == "uniform" else 2 * 200)
