@@ -875,6 +875,8 @@ if __name__ == "__main__":
                             sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
                             writer.add_scalar("charts/SPS", sps, global_step)
                             window_stats.zero_()
+                    if device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
+                        torch.cuda.synchronize(device)
                     seconds["sac_updates"] += time.time() - t0
 
                 if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:

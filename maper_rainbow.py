@@ -755,6 +755,8 @@ if __name__ == "__main__":
                         gps = updates / max(train_seconds + time.time() - t0, 1e-9)
                         writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
                         window_stats.zero_()
+                    if device.type == "cuda":  # the step's kernels done before its time is read
+                        torch.cuda.synchronize(device)
                     train_seconds += time.time() - t0
 
                 if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
