@@ -27,7 +27,7 @@ What SB3 does not match, and is left as SB3 does it (the point is a peer, not a 
   - SAC's losses: SB3 halves the sum of the twin critics' squared errors (Adam makes that the same step, but
     for its epsilon) and learns the temperature by -log(alpha) * (log pi + target entropy) (SAC's authors'
     form); ours by -alpha * (...) (CleanRL's), a gradient alpha times SB3's. With both forms (and the log-std)
-    on our side the updates agree to 3e-15 in float64 (benchmarks/peer_step_check.py --algo sac)
+    on our side the updates agree to 3e-15 in float64 (benchmarks/diagnostics/peer_step_check.py --algo sac)
   - initialisation: both use torch's default Linear init; SB3's SAC actor has its own last layers (mean,
     log-std) on a shared (400, 300) trunk, as ours does
   - Adam's epsilon: torch's default 1e-8 on both sides

@@ -19,6 +19,7 @@ from conftest import ROOT
 from helpers import run_script
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))  # the one-off questions' scripts
 import aggregate  # noqa: E402
 
 # two envs, two modes, two seeds; min-max bounds per env: A (0, 10), B (5, 10)

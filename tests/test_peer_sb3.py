@@ -37,11 +37,11 @@ def test_sb3_runs_are_recorded_as_one_more_mode_with_our_evaluations(tmp_path, a
     assert refused.returncode != 0 and "was made with another command" in refused.stderr
 
 
-STEP_CHECK = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_step_check.py"), "--env-id"]
+STEP_CHECK = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "diagnostics" / "peer_step_check.py"), "--env-id"]
 
 
 def step_check_gaps(*flags, env_id="HopperBulletEnv-v0") -> tuple:
-    """benchmarks/peer_step_check.py's gaps after each burst (a list of numbers per burst), and its output."""
+    """benchmarks/diagnostics/peer_step_check.py's gaps after each burst (a list of numbers per burst), and its output."""
     result = subprocess.run([*STEP_CHECK, env_id, *flags], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     bursts = [line for line in result.stdout.splitlines() if line.startswith("burst ")]

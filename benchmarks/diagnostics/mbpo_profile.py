@@ -6,9 +6,9 @@ splits their time with torch.profiler into the matrix products (mm, addmm, bmm, 
 asks for) and everything else (activations, Adam, sampling, copies, Python). It then times the same products alone
 at the same shapes, so "achieved" can be read against what this core does on those shapes at best:
 
-  python benchmarks/mbpo_profile.py                 # plain MBPO's SAC update and MaPER's
-  python benchmarks/mbpo_profile.py --updates 300 --model-epochs 3
-  python benchmarks/mbpo_profile.py --top 12 --batched-twins
+  python benchmarks/diagnostics/mbpo_profile.py                 # plain MBPO's SAC update and MaPER's
+  python benchmarks/diagnostics/mbpo_profile.py --updates 300 --model-epochs 3
+  python benchmarks/diagnostics/mbpo_profile.py --top 12 --batched-twins
 
 --top N lists the N largest ops of a plain update. --batched-twins times a change that was tried and not kept: the
 two critics (and the two targets) as one network whose layers hold both twins' weights, (2, in, out), one baddbmm per
@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import maper_mbpo as mbpo  # noqa: E402
 from common import DynamicLossWeights, ReplayBuffer  # noqa: E402
 
@@ -252,7 +252,7 @@ def main():
                         help="time the twin critics as one batched network beside the update")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"`python benchmarks/mbpo_profile.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
+    print(f"`python benchmarks/diagnostics/mbpo_profile.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
           f"{torch.get_num_threads()} thread(s))\n")
     print("| part | ms each | matrix products' share of the time | their GFLOP/s there |")
     print("|---|---|---|---|")

@@ -7,7 +7,7 @@ For every run: the share of its stored states (after the random steps) in each q
 "upright" band (|theta| < 0.2 rad), and the longest run of consecutive upright steps within an
 episode, which must exceed 100 for any reward.
 
-  python benchmarks/sparse_pendulum_states.py --results benchmarks/results/sac_sparse_pendulum
+  python benchmarks/diagnostics/sparse_pendulum_states.py --results benchmarks/results/sac_sparse_pendulum
 """
 
 import argparse
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from common.envs import SparsePendulum  # noqa: E402
 
 UPRIGHT = SparsePendulum.UPRIGHT  # the env's own band, rad from the top
@@ -49,7 +49,7 @@ def main():
                          horizontal=float(np.mean((quarter >= np.pi / 4) & (quarter <= 3 * np.pi / 4))),
                          down=float(np.mean(quarter > 3 * np.pi / 4)), band=float(np.mean(quarter < UPRIGHT)),
                          longest=longest_run(quarter < UPRIGHT)))
-    print(f"`python benchmarks/sparse_pendulum_states.py --results {args.results}` (states after the first {args.skip})\n")
+    print(f"`python benchmarks/diagnostics/sparse_pendulum_states.py --results {args.results}` (states after the first {args.skip})\n")
     print("| run | states | upright quarter | horizontal | down | in the upright band (< 0.2 rad) | longest upright run |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:

@@ -1,12 +1,12 @@
 """Time one gradient step of maper_rainbow.py per replay mode, the modes alternating every few steps
-inside one process (as benchmarks/gradient_step.py does for SAC and TD3), so that a shared, noisy
+inside one process (as benchmarks/diagnostics/gradient_step.py does for SAC and TD3), so that a shared, noisy
 machine slows all of them alike. The step mirrors the training loop with the script's own functions
 (noise reset, sample, losses, Eq. (5), clipped Adam step, priority update, loss weights), at the
 paper's sizes (batch 32, n = 20, 18 actions) on a frame replay holding 50k random frames.
 
-  python benchmarks/rainbow_step.py
-  python benchmarks/rainbow_step.py --model-hidden-size 256
-  python benchmarks/rainbow_step.py --phases    (also where the time of a step goes)
+  python benchmarks/diagnostics/rainbow_step.py
+  python benchmarks/diagnostics/rainbow_step.py --model-hidden-size 256
+  python benchmarks/diagnostics/rainbow_step.py --phases    (also where the time of a step goes)
 
 --baseline DIR also times the maper_rainbow.py of another checkout (e.g. `git worktree add /tmp/base
 572e0f3`), interleaved with this one, mode by mode, and reports this step's time over the baseline's.
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import maper_rainbow as m  # noqa: E402
 from common import DynamicLossWeights  # noqa: E402
 
@@ -121,7 +121,7 @@ def main():
                 times[name].append((time.perf_counter() - start) / args.steps)
                 if clock is not None:
                     phases[name] += np.diff(np.reshape(clock, (args.steps, len(PHASES) + 1)), axis=1).tolist()
-    print(f"`python benchmarks/rainbow_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
+    print(f"`python benchmarks/diagnostics/rainbow_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, batch 32, model head width {agents['maper']['args'].model_hidden_size})\n")
     print("| mode | ms per gradient step (median of rounds) | time / per |" + (" time / baseline |" if args.baseline else "")
           + "\n|---|---|---|" + ("---|" if args.baseline else ""))

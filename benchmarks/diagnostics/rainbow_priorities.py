@@ -17,7 +17,7 @@ xi, then
 Any mode's checkpoint will do as long as both heads are on (`macn-per` trains them without using them for
 sampling: then the xi of that run's loss is what MaPER would have used).
 
-  python benchmarks/rainbow_priorities.py runs/kfm_maper/maper_rainbow.pt runs/kfm_macn_per/maper_rainbow.pt
+  python benchmarks/diagnostics/rainbow_priorities.py runs/kfm_maper/maper_rainbow.pt runs/kfm_macn_per/maper_rainbow.pt
 """
 
 import argparse
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from scipy.stats import spearmanr
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 import maper_rainbow as rainbow  # noqa: E402
 

@@ -7,15 +7,17 @@ error is small against; a trunk whose features stop varying makes every model er
   python maper_rainbow.py --env-id ALE/RoadRunner-v5 --total-timesteps 12000 --eval-episodes 0 --run-name rr_cap
   python maper_rainbow.py --env-id ALE/RoadRunner-v5 --total-timesteps 12000 --eval-episodes 0 \\
       --no-loss-scale-cap --run-name rr_window0
-  python benchmarks/loss_scales.py runs/rr_window0 runs/rr_cap
+  python benchmarks/diagnostics/loss_scales.py runs/rr_window0 runs/rr_cap
 """
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from run import read_scalars  # benchmarks/run.py, beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/, for run.py's reader
+from run import read_scalars  # noqa: E402
 
 KEYS = ["charts/xi_r", "charts/xi_t", "losses/grad_norm_q", "losses/grad_norm_r", "losses/grad_norm_t",
         "charts/feature_variance", "charts/clip_fraction"]

@@ -6,7 +6,7 @@ With --results pointing at a speed benchmark's results.csv (benchmarks/run.py), 
 common/'s share of the time per gradient step measured there (1 / charts/gradient_steps_per_second,
 which includes sampling and priority updates), for each mode.
 
-  python benchmarks/common_share.py --results benchmarks/results/sac_humanoid_speed/results.csv
+  python benchmarks/diagnostics/common_share.py --results benchmarks/results/sac_humanoid_speed/results.csv
 """
 
 import argparse
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from common import DynamicLossWeights, ReplayBuffer  # noqa: E402
 
 

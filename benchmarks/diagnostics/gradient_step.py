@@ -8,8 +8,8 @@ same order: sample, critic errors, Eq. (5) loss and its step, the actor (SAC: an
 update, target update, priority update), at HumanoidBulletEnv-v0's sizes (44-dim states, 17-dim
 actions), a 1e6 buffer holding 200k random transitions, on the CPU.
 
-  python benchmarks/gradient_step.py --script maper_sac.py
-  python benchmarks/gradient_step.py --script maper_td3.py --batch-size 100
+  python benchmarks/diagnostics/gradient_step.py --script maper_sac.py
+  python benchmarks/diagnostics/gradient_step.py --script maper_td3.py --batch-size 100
 
 --baseline DIR also times the script of another checkout (e.g. `git worktree add /tmp/base 3da0402`), with
 that checkout's own common/, interleaved with this one mode by mode, and reports this step's time over
@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 OBS_DIM, ACTION_DIM = 44, 17
 MODES = {"uniform": ("uniform", "none"), "per": ("per", "none"), "maper": ("maper", "both")}
@@ -163,7 +163,7 @@ def main():
                 gradient_step(args.script, agent, args.batch_size)
             if round_ >= 2:
                 times[name].append((time.perf_counter() - start) / args.steps)
-    print(f"`python benchmarks/gradient_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
+    print(f"`python benchmarks/diagnostics/gradient_step.py {' '.join(sys.argv[1:])}` (torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, batch {args.batch_size})\n")
     print("| mode | ms per gradient step (median of rounds) | time / per |" + (" time / baseline |" if args.baseline else "")
           + "\n|---|---|---|" + ("---|" if args.baseline else ""))

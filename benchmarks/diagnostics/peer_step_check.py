@@ -5,9 +5,9 @@ losses and fused Adam, in the loop's order), and print how far the weights have 
 actor both ways (our script's evaluate, and peer_sb3.py's through SB3's predict) from the same start states.
 When both agree, a base-check miss is neither in the update's math nor in the evaluation.
 
-  ../venv-sb3/bin/python benchmarks/peer_step_check.py --algo td3 --env-id HopperBulletEnv-v0 --bursts 4
-  ../venv-sb3/bin/python benchmarks/peer_step_check.py --algo sac --env-id HopperBulletEnv-v0 --bursts 4
-  ../venv-sb3/bin/python benchmarks/peer_step_check.py --algo sac --bursts 4 --double --sb3-losses
+  ../venv-sb3/bin/python benchmarks/diagnostics/peer_step_check.py --algo td3 --env-id HopperBulletEnv-v0 --bursts 4
+  ../venv-sb3/bin/python benchmarks/diagnostics/peer_step_check.py --algo sac --env-id HopperBulletEnv-v0 --bursts 4
+  ../venv-sb3/bin/python benchmarks/diagnostics/peer_step_check.py --algo sac --bursts 4 --double --sb3-losses
 
 TD3: critic every step, actor and targets every second one, the same target-policy noise. SAC: SB3's actor is
 given our log-std (tanh of the layer's output rescaled into [-5, 2], where SB3 takes the output itself, clipped
@@ -34,12 +34,13 @@ import numpy as np
 import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
 import torch.distributions.normal
-from peer_sb3 import evaluate, settings
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: peer_sb3.py's settings
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from peer_sb3 import evaluate, settings  # noqa: E402
 import maper_sac  # noqa: E402
 import maper_td3  # noqa: E402
 from common.buffer import Batch  # noqa: E402

@@ -2,7 +2,7 @@
 2 modes x 2 seeds, 2 at a time) through benchmarks/run.py with --backend local, ray (a Ray cluster of this
 machine, started and stopped by run.py) and slurm (submitit's local executor), the backends alternating.
 
-  python benchmarks/backend_overhead.py --rounds 3
+  python benchmarks/diagnostics/backend_overhead.py --rounds 3
 """
 
 import argparse
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BACKENDS = {"local": [], "ray": ["--backend", "ray"], "slurm": ["--backend", "slurm", "--slurm-cluster", "local"]}
 
 
@@ -39,7 +39,7 @@ def main():
             for name in BACKENDS:
                 times[name].append(sweep_seconds(name, Path(tmp) / f"{name}{round_}"))
     local = np.median(times["local"])
-    print(f"`python benchmarks/backend_overhead.py {' '.join(sys.argv[1:])}`\n")
+    print(f"`python benchmarks/diagnostics/backend_overhead.py {' '.join(sys.argv[1:])}`\n")
     print("| backend | 4-run sweep, s (median of rounds) | rounds | minus local, s |\n|---|---|---|---|")
     for name, values in times.items():
         print(f"| {name} | {np.median(values):.1f} | {', '.join(f'{v:.1f}' for v in values)} | "
