@@ -691,10 +691,8 @@ if __name__ == "__main__":
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
-    stats_names = ["losses/qf_loss", "losses/actor_loss", "losses/alpha_loss", "losses/alpha", "charts/q_estimate"]
-    stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
-    window_stats = torch.zeros(len(stats_names), device=device)
+    error_names = [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    window_stats = None  # the sums of each update's named statistics over the window, on the device (read once a window)
     seconds = dict(model_training=0.0, rollouts=0.0, sac_updates=0.0)  # per epoch, logged under time/
     epoch_updates = 0
     modules = dict(actor=actor, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target, q_optimizer=q_optimizer,
@@ -707,7 +705,9 @@ if __name__ == "__main__":
                     env=env.np_random)
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    start_step, last_eval_step, learning_starts = 0, None, args.learning_starts
+    # training starts after step `training_starts`: --learning-starts (which also ends the random actions), or, resumed
+    # without the replay, that many steps after the checkpoint (refilled by the policy)
+    start_step, last_eval_step, training_starts = 0, None, args.learning_starts
     if resumed:  # everything the loop depends on, as it was after env step `start_step`
         try:
             for name, module in modules.items():
@@ -720,14 +720,14 @@ if __name__ == "__main__":
             fail(f"--resume {args.resume}: {e}")
         with torch.no_grad():
             log_alpha.copy_(resumed["log_alpha"])
-        xi, window_stats = resumed["xi"].to(device), resumed["window_stats"].to(device)
+        xi, window_stats = resumed["xi"].to(device), checkpoint.to_device(resumed["window_stats"], device)
         elites = resumed["elites"].to(device)
         rollout_gen.set_state(resumed["rollout_gen"])
         start_step, last_eval_step = resumed["global_step"], resumed["last_eval_step"]
         seconds, epoch_updates = resumed["seconds"], resumed["epoch_updates"]
         next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
         if resumed["real_pool"] is None:  # empty pools: collect as many real steps as at the start, with the policy
-            learning_starts = start_step + args.learning_starts
+            training_starts = start_step + args.learning_starts
     alpha = log_alpha.exp().detach()  # a tensor, so that reading it never waits for the device
 
     # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
@@ -741,7 +741,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_mbpo.py", args=asdict(args), run_name=run_name, global_step=global_step,
                              last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
                              epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
-                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
+                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=checkpoint.to_device(window_stats, "cpu"),
                              beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              rollout_gen=rollout_gen.get_state(),
                              real_pool=rb.state_dict() if args.save_buffer else None,
@@ -768,10 +768,10 @@ if __name__ == "__main__":
         try:
             for global_step in range(start_step + 1, args.total_timesteps + 1):
                 epoch = (global_step - 1) // args.steps_per_epoch
-                learning = global_step > learning_starts
+                learning = global_step > training_starts
                 if learning and learning_start_time is None:  # the first learning step (of this process: a resumed run too)
                     learning_start_time, learning_start_step = time.time(), global_step - 1
-                if learning and (global_step - learning_starts - 1) % args.model_train_frequency == 0:
+                if learning and (global_step - training_starts - 1) % args.model_train_frequency == 0:
                     # retrain the model on all real data, then a batch of branched rollouts from real states
                     t0 = time.time()
                     n = len(rb)
@@ -857,15 +857,22 @@ if __name__ == "__main__":
                                     rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
                                 if n_model:
                                     pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
+                            # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
                             loss_weights.add(component_losses)
-                            window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
-                                torch.stack([qf_loss, actor_loss, alpha_loss, log_alpha.exp(), q_values.mean()]),
-                                squared.mean((1, 2))] + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+
+                            stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss,
+                                     "losses/alpha_loss": alpha_loss, "losses/alpha": log_alpha.exp(),
+                                     "charts/q_estimate": q_values.mean()}
+                            stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
+                            if args.replay != "uniform":
+                                stats["charts/is_weight_mean"] = w.mean()
+                            row = torch.stack(list(stats.values()))
+                            window_stats = row if window_stats is None else window_stats.add_(row)
 
                         if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                             xi_values = loss_weights.end_window()
                             xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                            window_means = dict(zip(stats_names, (window_stats / args.loss_window).tolist()))
+                            window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
                             checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
                             for name, value in window_means.items():
                                 writer.add_scalar(name, value, global_step)
@@ -874,7 +881,7 @@ if __name__ == "__main__":
                             writer.add_scalar("charts/beta", beta, global_step)
                             sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
                             writer.add_scalar("charts/SPS", sps, global_step)
-                            window_stats.zero_()
+                            window_stats = None
                     if device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
                         torch.cuda.synchronize(device)
                     seconds["sac_updates"] += time.time() - t0

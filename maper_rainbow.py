@@ -616,10 +616,8 @@ if __name__ == "__main__":
                                       cap_scales=args.loss_scale_cap)
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
-    stats_names = ["losses/qf_loss", "losses/c51_loss", "charts/q_estimate", "charts/clip_fraction", "charts/feature_variance"]
-    stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    stats_names += ["charts/is_weight_mean"] * (args.replay != "uniform")  # mean importance weight of the batches
-    window_stats = torch.zeros(len(stats_names), device=device)
+    error_names = [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    window_stats = None  # the sums of each update's named statistics over the window, on the device (read once a window)
     trunk = list(q_network.features.parameters())  # the CNN, shared by the C51 heads and the model head
     modules = dict(q_network=q_network, target_network=target_network, optimizer=optimizer)
 
@@ -627,7 +625,9 @@ if __name__ == "__main__":
         return dict(replay=rb.rng, action_space=env.action_space.np_random, env=env.np_random)
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    start_step, updates, train_seconds, last_eval_step, learning_starts = 0, 0, 0.0, None, args.learning_starts
+    # training starts after step `training_starts`: --learning-starts (which also ends the random actions), or, resumed
+    # without the replay, that many steps after the checkpoint (refilled by the policy)
+    start_step, updates, train_seconds, last_eval_step, training_starts = 0, 0, 0.0, None, args.learning_starts
     if resumed:  # everything the loop depends on, as it was after agent step `start_step`
         try:
             for name, module in modules.items():
@@ -638,12 +638,12 @@ if __name__ == "__main__":
                 rb.start_new_episode()
         except checkpoint.CheckpointError as e:
             fail(f"--resume {args.resume}: {e}")
-        xi, window_stats = resumed["xi"].to(device), resumed["window_stats"].to(device)
+        xi, window_stats = resumed["xi"].to(device), checkpoint.to_device(resumed["window_stats"], device)
         start_step, updates, train_seconds = resumed["global_step"], resumed["updates"], resumed["train_seconds"]
         last_eval_step = resumed["last_eval_step"]
         next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
         if resumed["replay"] is None:  # an empty replay: collect as many steps as at the start, with the policy
-            learning_starts = start_step + args.learning_starts
+            training_starts = start_step + args.learning_starts
 
     # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
@@ -656,7 +656,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
                              global_step=global_step, updates=updates, train_seconds=train_seconds,
                              last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
-                             window_stats=window_stats.cpu(), rng=checkpoint.rng_states(device, **generators()),
+                             window_stats=checkpoint.to_device(window_stats, "cpu"), rng=checkpoint.rng_states(device, **generators()),
                              beta_horizon=beta_horizon, replay=rb.state_dict() if args.save_buffer else None), path)
 
     if args.track:
@@ -681,7 +681,7 @@ if __name__ == "__main__":
     with checkpoint.StopSignals() as stop:
         try:
             for global_step in range(start_step + 1, args.total_timesteps + 1):
-                learning = global_step > learning_starts
+                learning = global_step > training_starts
                 acting = global_step > args.learning_starts  # random actions before, the policy after
                 action = act(q_network, stack, support, device) if acting else int(env.action_space.sample())
                 frame, reward, terminated, truncated, info = env.step(action)
@@ -711,8 +711,9 @@ if __name__ == "__main__":
                     target_network.reset_noise()
                     batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                     w = batch.weights
-                    errors, stats = losses(q_network, target_network, batch, support, args.td_reward, args.v_min, args.v_max,
-                                           args.reward_error)
+                    errors, (q_estimate, feature_variance) = losses(q_network, target_network, batch, support,
+                                                                    args.td_reward, args.v_min, args.v_max,
+                                                                    args.reward_error)
                     component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
                     loss = (xi * component_losses).sum()  # Eq. (5)
                     if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
@@ -733,15 +734,23 @@ if __name__ == "__main__":
                         # Algorithm 1, line 9: new priorities of the sampled transitions
                         if args.replay != "uniform":
                             rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
+                        # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
                         loss_weights.add(component_losses)
-                        clipped = (grad_norm > args.max_grad_norm).float()
-                        row = [torch.stack([loss, component_losses[0], stats[0], clipped, stats[1]]), errors.mean(1)]
-                        window_stats += torch.cat(row + [w.mean()[None]] * (args.replay != "uniform"))  # as in stats_names
+
+                        stats = {"losses/qf_loss": loss, "losses/c51_loss": component_losses[0],
+                                 "charts/q_estimate": q_estimate,
+                                 "charts/clip_fraction": (grad_norm > args.max_grad_norm).float(),
+                                 "charts/feature_variance": feature_variance}
+                        stats.update(zip(error_names, errors.mean(1)))
+                        if args.replay != "uniform":
+                            stats["charts/is_weight_mean"] = w.mean()
+                        row = torch.stack(list(stats.values()))
+                        window_stats = row if window_stats is None else window_stats.add_(row)
 
                     if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                         xi_values = loss_weights.end_window()
                         xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                        window_means = dict(zip(stats_names, (window_stats / args.loss_window).tolist()))
+                        window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
                         checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
                         for name, value in window_means.items():
                             writer.add_scalar(name, value, global_step)
@@ -754,7 +763,7 @@ if __name__ == "__main__":
                         # window's losses above has waited for the device
                         gps = updates / max(train_seconds + time.time() - t0, 1e-9)
                         writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                        window_stats.zero_()
+                        window_stats = None
                     if device.type == "cuda":  # the step's kernels done before its time is read
                         torch.cuda.synchronize(device)
                     train_seconds += time.time() - t0

@@ -337,6 +337,18 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
+# The paper's comparison with LfIW (Fig. 4(a)), one call in the loop: skip it to read TD3 + MaCN + MaPER alone.
+def lfiw_step(ratio_net, ratio_optimizer, batch, fast, temperature: float):
+    """LfIW (Sinha et al. 2020, --replay lfiw): the critic's weights from the density-ratio network, taken before its
+    classifier step on the replay's batch against the fast buffer's newest transitions. Returns them and its loss."""
+    critic_weights = lfiw.weights(ratio_net(batch.obs, batch.actions), temperature)
+    loss = lfiw.classifier_loss(ratio_net, batch.obs, batch.actions, fast.obs, fast.actions)
+    ratio_optimizer.zero_grad()
+    loss.backward()
+    ratio_optimizer.step()
+    return critic_weights, loss.detach()
+
+
 def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
     """`episodes` episodes of the policy without exploration noise; episode i starts from
     reset(seed=seed + i), so every evaluation of a run sees the same start states. Per episode: the return, the discounted return
@@ -438,11 +450,8 @@ if __name__ == "__main__":
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
     # logged as means over each update window: summed on the device, read once per window
-    stats_names = ["losses/qf_loss", "losses/actor_loss", "charts/q_estimate"]
-    stats_names += [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    stats_names += ["charts/is_weight_mean"] * (args.replay in ("per", "maper"))  # mean importance weight of the batches
-    stats_names += ["losses/lfiw_loss", "charts/lfiw_weight_max"] * (args.replay == "lfiw")
-    window_stats = torch.zeros(len(stats_names), device=device)
+    error_names = [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
+    window_stats = None  # the sums of each update's named statistics over the window, on the device (read once a window)
     modules = dict(actor=actor, actor_target=actor_target, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target,
                    q_optimizer=q_optimizer, actor_optimizer=actor_optimizer)
     actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
@@ -457,7 +466,9 @@ if __name__ == "__main__":
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
     train_every = args.train_frequency // args.num_envs
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    start_iteration, critic_updates, train_seconds, last_eval_step, learning_starts = 0, 0, 0.0, None, args.learning_starts
+    # training starts after step `training_starts`: --learning-starts (which also ends the random actions), or, resumed
+    # without the replay, that many steps after the checkpoint (refilled by the policy)
+    start_iteration, critic_updates, train_seconds, last_eval_step, training_starts = 0, 0, 0.0, None, args.learning_starts
     if resumed:  # everything the loop depends on, as it was after iteration `start_iteration`
         try:
             for name, module in modules.items():
@@ -469,13 +480,13 @@ if __name__ == "__main__":
                     checkpoint.load_into(fast_rb, resumed["fast_buffer"], "LfIW's fast buffer")
         except checkpoint.CheckpointError as e:
             fail(f"--resume {args.resume}: {e}")
-        xi, window_stats = resumed["xi"].to(device), resumed["window_stats"].to(device)
+        xi, window_stats = resumed["xi"].to(device), checkpoint.to_device(resumed["window_stats"], device)
         actor_loss = resumed["actor_loss"].to(device)
         start_iteration, critic_updates, train_seconds = resumed["iteration"], resumed["critic_updates"], resumed["train_seconds"]
         last_eval_step = resumed["last_eval_step"]
         next_eval = (start_iteration * args.num_envs // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
         if resumed["buffer"] is None:  # an empty buffer: collect as many transitions as at the start, with the policy
-            learning_starts = start_iteration * args.num_envs + args.learning_starts
+            training_starts = start_iteration * args.num_envs + args.learning_starts
 
     # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
@@ -489,7 +500,7 @@ if __name__ == "__main__":
                              global_step=iteration * args.num_envs,
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
-                             actor_loss=actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window_stats.cpu(),
+                             actor_loss=actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=checkpoint.to_device(window_stats, "cpu"),
                              beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              buffer=rb.state_dict() if args.save_buffer else None,
                              fast_buffer=fast_rb.state_dict() if args.save_buffer and args.replay == "lfiw" else None),
@@ -538,25 +549,22 @@ if __name__ == "__main__":
                     fast_rb.add(*transition)
                 obs = next_obs
 
-                if global_step > learning_starts and iteration % train_every == 0:
+                if global_step > training_starts and iteration % train_every == 0:
                     if learning_start_time is None:
                         learning_start_time, learning_start_step = time.time(), global_step
                     burst_start = time.time()
                     beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
                     for _ in range(args.gradient_steps):
                         batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                        w = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
-                        if args.replay == "lfiw":  # the critic's errors get LfIW's weights, taken before its step
-                            w = lfiw.weights(ratio_net(batch.obs, batch.actions), args.lfiw_temperature)
-                            fast = fast_rb.sample(args.batch_size)
-                            lfiw_loss = lfiw.classifier_loss(ratio_net, batch.obs, batch.actions, fast.obs, fast.actions)
-                            ratio_optimizer.zero_grad()
-                            lfiw_loss.backward()
-                            ratio_optimizer.step()
+                        critic_weights = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
+                        if args.replay == "lfiw":  # variant: LfIW's weights for the critic instead
+                            critic_weights, lfiw_loss = lfiw_step(ratio_net, ratio_optimizer, batch,
+                                                                  fast_rb.sample(args.batch_size), args.lfiw_temperature)
                         delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
                                                                    args.gamma, args.td_reward, args.policy_noise,
                                                                    args.noise_clip)
-                        component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                        # L_k = sum over twins of E[w * err_k^2]
+                        component_losses = (critic_weights * squared).mean(2).sum(1)
                         qf_loss = (xi * component_losses).sum()  # Eq. (5)
                         q_optimizer.zero_grad()
                         qf_loss.backward()
@@ -582,16 +590,24 @@ if __name__ == "__main__":
                             if rb.prioritized:
                                 sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority)
                                 rb.update_priorities(batch.indices, sigma)
+                            # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
                             loss_weights.add(component_losses)
-                            window_stats += torch.cat([  # squared errors unweighted: Figure 1(b)'s curves
-                                torch.stack([qf_loss, actor_loss.detach(), q_values.mean()]),
-                                squared.mean((1, 2))] + [w.mean()[None]] * rb.prioritized  # as in stats_names
-                                + ([torch.stack([lfiw_loss.detach(), w.max()])] if args.replay == "lfiw" else []))
+
+                            stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss.detach(),
+                                     "charts/q_estimate": q_values.mean()}
+                            stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
+                            if rb.prioritized:
+                                stats["charts/is_weight_mean"] = batch.weights.mean()
+                            if args.replay == "lfiw":
+                                stats.update({"losses/lfiw_loss": lfiw_loss,
+                                              "charts/lfiw_weight_max": critic_weights.max()})
+                            row = torch.stack(list(stats.values()))
+                            window_stats = row if window_stats is None else window_stats.add_(row)
 
                         if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
                             xi_values = loss_weights.end_window()
                             xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                            window_means = dict(zip(stats_names, (window_stats / args.loss_window).tolist()))
+                            window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
                             checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
                             for name, value in window_means.items():
                                 writer.add_scalar(name, value, global_step)
@@ -604,7 +620,7 @@ if __name__ == "__main__":
                             # read-back of the window's losses above has waited for the device
                             gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
                             writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                            window_stats.zero_()
+                            window_stats = None
                     if device.type == "cuda":  # the burst's kernels done before its time is read (once a burst)
                         torch.cuda.synchronize(device)
                     train_seconds += time.time() - burst_start

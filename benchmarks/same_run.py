@@ -5,8 +5,10 @@ prints "identical" for every case and exits 0; otherwise it names the tags that 
   git worktree add /tmp/before <commit>
   python benchmarks/same_run.py --baseline /tmp/before
 
-Cases: SAC (MaPER; uniform replay with the original critic), TD3 (MaPER; PER), MBPO (MaPER) and Rainbow (MaPER), a
-few hundred steps each on Pendulum-v1 and ALE/Breakout-v5, one CPU thread, seed 3.
+Cases: SAC (MaPER; uniform replay with the original critic), TD3 (MaPER; PER), every variant flag of SAC and TD3 at
+least once (LfIW, CE/IE shaping, env noise, separate networks, fixed weights, the real reward in the TD target, the
+squared priority, batch-normalised weights, two envs), MBPO (MaPER) and Rainbow (MaPER), a few hundred steps each on
+Pendulum-v1 and ALE/Breakout-v5, one CPU thread, seed 3.
 """
 
 import argparse
@@ -33,6 +35,15 @@ CASES = [("maper_sac.py", [*OFF_POLICY, "--replay", "maper"]),
          ("maper_sac.py", [*OFF_POLICY, "--replay", "uniform", "--model-heads", "none"]),
          ("maper_td3.py", [*OFF_POLICY, "--replay", "maper"]),
          ("maper_td3.py", [*OFF_POLICY, "--replay", "per", "--model-heads", "none"]),
+         # every variant flag of SAC and TD3 at least once
+         ("maper_sac.py", [*OFF_POLICY, "--replay", "lfiw", "--reward-shaping", "ie"]),
+         ("maper_sac.py", [*OFF_POLICY, "--replay", "maper", "--reward-shaping", "ce", "--env-noise-std", "0.1",
+                           "--model-sharing", "separate"]),
+         ("maper_sac.py", [*OFF_POLICY, "--replay", "per", "--per-priority", "squared", "--is-weight-norm", "batch",
+                           "--loss-weighting", "fixed", "--td-reward", "real", "--num-envs", "2"]),
+         ("maper_td3.py", [*OFF_POLICY, "--replay", "lfiw", "--model-sharing", "separate"]),
+         ("maper_td3.py", [*OFF_POLICY, "--replay", "maper", "--env-noise-std", "0.1", "--loss-weighting", "fixed",
+                           "--td-reward", "real", "--is-weight-norm", "batch", "--num-envs", "2"]),
          ("maper_mbpo.py", [*MBPO, "--replay", "maper"]),
          ("maper_rainbow.py", [*RAINBOW, "--replay", "maper"])]
 TIMINGS = ("charts/SPS", "charts/gradient_steps_per_second", "time/")

@@ -276,6 +276,11 @@ def load(path, script: str, args: dict) -> dict:
     return state
 
 
+def to_device(tensor, device):
+    """tensor.to(device), passing None through (a state that has not begun, e.g. an update window's sums)."""
+    return None if tensor is None else tensor.to(device)
+
+
 def load_into(module_or_optimizer, state_dict, what: str) -> None:
     """load_state_dict, with a CheckpointError naming `what` when shapes or keys do not match."""
     try:
