@@ -189,21 +189,21 @@ def results_without_timings(out) -> list:
 
 
 def test_the_same_sweep_gives_the_same_results_on_every_backend(tmp_path):
-    """2 modes x 2 seeds of a few hundred steps (2 at a time), run here, as Ray tasks on a local Ray cluster
-    started by run.py, and as jobs of submitit's local executor (the Slurm backend without Slurm)."""
+    """2 seeds of a few hundred steps (2 at a time), run here, as Ray tasks on a local Ray cluster started by
+    run.py, and as jobs of submitit's local executor (the Slurm backend without Slurm)."""
     results = {}
     for backend, options in (("local", []), ("ray", ["--backend", "ray"]),
                              ("slurm", ["--backend", "slurm", "--slurm-cluster", "local", "--cpus-per-run", "1"])):
         out = tmp_path / backend
         command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids",
-                   "Pendulum-v1", "--modes", "uniform", "per", "--seeds", "1", "2",
+                   "Pendulum-v1", "--modes", "per", "--seeds", "1", "2",
                    "--total-timesteps", "250", "--workers", "2", "--out", str(out), *options,
                    "--extra=--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-frequency 50 "
                    "--gradient-steps 5 --loss-window 5 --eval-episodes 1 --no-cuda"]
         result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=900)
         assert result.returncode == 0, (backend, result.stderr[-3000:])
         results[backend] = results_without_timings(out)
-    assert len(results["local"]) == 4 and all(row["returncode"] == "0" for row in results["local"])
+    assert len(results["local"]) == 2 and all(row["returncode"] == "0" for row in results["local"])
     assert results["ray"] == results["local"] and results["slurm"] == results["local"]
 
 

@@ -262,9 +262,11 @@ def test_a_resumed_rainbow_run_logs_what_the_uninterrupted_run_logged(tmp_path, 
     monkeypatch.setattr(gym.wrappers, "AtariPreprocessing", lambda env, **kw: atari_preprocessing(env, **dict(kw, noop_max=0)))
     save = common.checkpoint.save
 
-    def save_at_boundaries(state, path):
-        save(state, path)
-        if state["replay"]["episode_step"] == 0 and state["global_step"] > 150:
+    def save_at_boundaries(state, path):  # a checkpoint a step is asked for; only those at an episode's end are kept
+        at_boundary = state["replay"]["episode_step"] == 0 and state["global_step"] > 150
+        if at_boundary or state["global_step"] == 450:  # (and the last: writing the others costs a minute of CI)
+            save(state, path)
+        if at_boundary:
             shutil.copy(path, tmp_path / f"at{state['global_step']}.pt")
 
     monkeypatch.setattr(common.checkpoint, "save", save_at_boundaries)
