@@ -264,19 +264,20 @@ class MaCN(nn.Module):
         self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + (0 if separate else model_outputs))
         self.model = mlp(obs_dim + action_dim, hidden_sizes, model_outputs) if separate else None
 
-    def forward(self, obs, actions, q_only: bool = False):
-        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None. `q_only`: the caller
-        needs Q alone (targets, the actor's loss), so a separate model network is not run."""
+    def forward(self, obs, actions):
+        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None."""
         x = torch.cat([obs, actions], 1)
         out = self.net(x)
-        if self.model is not None:
-            if q_only:
-                return out[:, 0], None, None
+        if self.model is not None:  # Fig. 4(c): the model heads from their own network
             out = torch.cat([out, self.model(x)], 1)
         q = out[:, 0]
         r_hat = out[:, 1] if self.reward_head else None
         s_hat = out[:, 1 + int(self.reward_head):] if self.transition_head else None
         return q, r_hat, s_hat
+
+    def q(self, obs, actions):
+        """Q(s, a) alone (B,), for the targets, the actor's loss and evaluation: a separate model network is not run."""
+        return self.net(torch.cat([obs, actions], 1))[:, 0]
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5, 2
@@ -328,8 +329,8 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
     q2, r2, s2 = qf2(batch.obs, batch.actions)
     with torch.no_grad():
         next_actions, next_log_pi = actor.get_action(batch.next_obs)
-        q1_next, _, _ = qf1_target(batch.next_obs, next_actions, q_only=True)
-        q2_next, _, _ = qf2_target(batch.next_obs, next_actions, q_only=True)
+        q1_next = qf1_target.q(batch.next_obs, next_actions)
+        q2_next = qf2_target.q(batch.next_obs, next_actions)
         v_next = torch.min(q1_next, q2_next) - alpha * next_log_pi  # soft value of s'
         # Eq. (4): the TD target uses MaCN's predicted reward, averaged over the twins and detached
         # (computed under no_grad), so the Q loss trains no reward head
@@ -401,7 +402,7 @@ def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: floa
                 state = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
                 action = actor.mean_action(state)
                 if not rewards:  # the episode's first state and action
-                    q1, q2 = qf1(state, action, q_only=True)[0], qf2(state, action, q_only=True)[0]
+                    q1, q2 = qf1.q(state, action), qf2.q(state, action)
                     q_estimates.append(torch.min(q1, q2).item())
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
             rewards.append(float(reward))
@@ -624,8 +625,8 @@ if __name__ == "__main__":
                         qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
                         qf2.requires_grad_(False)
                         pi, log_pi = actor.get_action(batch.obs)
-                        q1_pi, _, _ = qf1(batch.obs, pi, q_only=True)
-                        q2_pi, _, _ = qf2(batch.obs, pi, q_only=True)
+                        q1_pi = qf1.q(batch.obs, pi)
+                        q2_pi = qf2.q(batch.obs, pi)
                         actor_loss = (batch.weights * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
                         actor_optimizer.zero_grad()
                         actor_loss.backward()

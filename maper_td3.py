@@ -260,19 +260,20 @@ class MaCN(nn.Module):
         self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + (0 if separate else model_outputs))
         self.model = mlp(obs_dim + action_dim, hidden_sizes, model_outputs) if separate else None
 
-    def forward(self, obs, actions, q_only: bool = False):
-        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None. `q_only`: the caller
-        needs Q alone (targets, the actor's loss), so a separate model network is not run."""
+    def forward(self, obs, actions):
+        """Q(s, a) of shape (B,), R_hat(s, a) (B,) or None, s'_hat (B, |S|) or None."""
         x = torch.cat([obs, actions], 1)
         out = self.net(x)
-        if self.model is not None:
-            if q_only:
-                return out[:, 0], None, None
+        if self.model is not None:  # Fig. 4(c): the model heads from their own network
             out = torch.cat([out, self.model(x)], 1)
         q = out[:, 0]
         r_hat = out[:, 1] if self.reward_head else None
         s_hat = out[:, 1 + int(self.reward_head):] if self.transition_head else None
         return q, r_hat, s_hat
+
+    def q(self, obs, actions):
+        """Q(s, a) alone (B,), for the targets, the actor's loss and evaluation: a separate model network is not run."""
+        return self.net(torch.cat([obs, actions], 1))[:, 0]
 
 
 class Actor(nn.Module):
@@ -304,8 +305,8 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch, gamma: 
         scale, bias = actor_target.action_scale, actor_target.action_bias
         noise = (torch.randn_like(batch.actions) * policy_noise).clamp(-noise_clip, noise_clip) * scale
         next_actions = torch.max(torch.min(actor_target(batch.next_obs) + noise, bias + scale), bias - scale)
-        q1_next, _, _ = qf1_target(batch.next_obs, next_actions, q_only=True)
-        q2_next, _, _ = qf2_target(batch.next_obs, next_actions, q_only=True)
+        q1_next = qf1_target.q(batch.next_obs, next_actions)
+        q2_next = qf2_target.q(batch.next_obs, next_actions)
         v_next = torch.min(q1_next, q2_next)  # clipped double Q
         # Eq. (4): the TD target uses MaCN's predicted reward, averaged over the twins and detached
         # (computed under no_grad), so the Q loss trains no reward head
@@ -363,7 +364,7 @@ def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: floa
                 state = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
                 action = actor(state)
                 if not rewards:  # the episode's first state and action
-                    q1, q2 = qf1(state, action, q_only=True)[0], qf2(state, action, q_only=True)[0]
+                    q1, q2 = qf1.q(state, action), qf2.q(state, action)
                     q_estimates.append(torch.min(q1, q2).item())
             obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
             rewards.append(float(reward))
@@ -576,7 +577,7 @@ if __name__ == "__main__":
                         # (its authors' code forbids it; batch.weights are all 1 there)
                         if critic_updates % args.policy_frequency == 0:
                             qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                            q1_pi, _, _ = qf1(batch.obs, actor(batch.obs), q_only=True)
+                            q1_pi = qf1.q(batch.obs, actor(batch.obs))
                             actor_loss = -(batch.weights * q1_pi).mean()
                             actor_optimizer.zero_grad()
                             actor_loss.backward()

@@ -35,7 +35,7 @@ def test_macn_parameter_overhead_is_n_times_one_plus_state_dim():
 @pytest.mark.parametrize("script", [maper_sac, maper_td3])
 def test_separate_model_networks_are_the_original_critic_plus_a_model_of_the_same_shape(script):
     """--model-sharing separate (Fig. 4(c)): Q from the original critic, [R, s'] from a network of the
-    critic's architecture of their own; the model's loss does not touch the critic, and q_only skips it."""
+    critic's architecture of their own; the model's loss does not touch the critic, and `q` skips it."""
     obs_dim, action_dim = 5, 2
     torch.manual_seed(0)
     separate = script.MaCN(obs_dim, action_dim, (16, 8), True, True, separate=True)
@@ -49,9 +49,8 @@ def test_separate_model_networks_are_the_original_critic_plus_a_model_of_the_sam
     ((r ** 2).sum() + (s ** 2).sum()).backward()  # a model loss: no gradient reaches the critic
     assert all(p.grad is None or not p.grad.any() for p in separate.net.parameters())
     assert all(p.grad is not None for p in separate.model.parameters())
-    q_only = separate(obs, actions, q_only=True)
-    torch.testing.assert_close(q_only[0], q)
-    assert q_only[1:] == (None, None)
+    torch.testing.assert_close(separate.q(obs, actions), q)  # Q alone: the model network is not run
+    torch.testing.assert_close(plain.q(obs, actions), plain(obs, actions)[0])
     with pytest.raises(SystemExit):  # nothing to separate without model heads
         script.check_args(script.Args(model_sharing="separate", model_heads="none", replay="per"))
 
@@ -62,8 +61,11 @@ class Stub:
     def __init__(self, *outputs):
         self.outputs = [None if o is None else torch.tensor(o, dtype=torch.float32) for o in outputs]
 
-    def __call__(self, obs, actions, q_only=False):
+    def __call__(self, obs, actions):
         return tuple(self.outputs)
+
+    def q(self, obs, actions):
+        return self.outputs[0]
 
     def get_action(self, obs):
         return torch.zeros(len(obs), 1), self.outputs[0]

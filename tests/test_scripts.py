@@ -165,10 +165,13 @@ class StateCritic(torch.nn.Module):
 
     def __init__(self, q: float):
         super().__init__()
-        self.q = q
+        self.q0 = q
 
-    def forward(self, obs, actions, q_only=False):
-        return self.q + 10 * obs[:, 0], None, None
+    def forward(self, obs, actions):
+        return self.q(obs, actions), None, None
+
+    def q(self, obs, actions):
+        return self.q0 + 10 * obs[:, 0]
 
 
 @pytest.mark.parametrize("script", [*SCRIPTS, "maper_mbpo.py"])

@@ -16,13 +16,15 @@ class Critic:
     """A critic with outputs fixed, or given by a function of the actions."""
 
     def __init__(self, q, r=None, s=None):
-        self.q, self.r, self.s = q, r, s
+        self.q_out, self.r, self.s = q, r, s
 
-    def __call__(self, obs, actions, q_only=False):
-        q = self.q(actions) if callable(self.q) else torch.tensor(self.q)
+    def __call__(self, obs, actions):
         r = None if self.r is None else torch.tensor(self.r)
         s = None if self.s is None else torch.tensor(self.s)
-        return q, r, s
+        return self.q(obs, actions), r, s
+
+    def q(self, obs, actions):
+        return self.q_out(actions) if callable(self.q_out) else torch.tensor(self.q_out)
 
 
 class TargetActor:

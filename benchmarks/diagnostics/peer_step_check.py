@@ -129,7 +129,7 @@ def td3_check(args, env, kwargs, data, indices, bursts_done):
             q_optimizer.step()
             updates += 1
             if updates % kwargs["policy_delay"] == 0:
-                actor_loss = -(batch.weights * qf1(batch.obs, actor(batch.obs), q_only=True)[0]).mean()
+                actor_loss = -(batch.weights * qf1.q(batch.obs, actor(batch.obs))).mean()
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
                 actor_optimizer.step()
@@ -215,7 +215,7 @@ def sac_check(args, env, kwargs, data, indices, bursts_done):
                 qf1.requires_grad_(False)
                 qf2.requires_grad_(False)
                 pi, log_pi = actor.get_action(batch.obs)
-                q1_pi, q2_pi = qf1(batch.obs, pi, q_only=True)[0], qf2(batch.obs, pi, q_only=True)[0]
+                q1_pi, q2_pi = qf1.q(batch.obs, pi), qf2.q(batch.obs, pi)
                 actor_loss = (batch.weights * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
                 actor_optimizer.zero_grad()
                 actor_loss.backward()
