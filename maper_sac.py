@@ -364,19 +364,7 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
-# The paper's comparisons and its sparse-reward shaping (Fig. 4(a), Table 2), each one call in the loop: skip them to
-# read SAC + MaCN + MaPER alone.
-def lfiw_step(ratio_net, ratio_optimizer, batch, fast, temperature: float):
-    """LfIW (Sinha et al. 2020, --replay lfiw): the critic's weights from the density-ratio network, taken before its
-    classifier step on the replay's batch against the fast buffer's newest transitions. Returns them and its loss."""
-    critic_weights = lfiw.weights(ratio_net(batch.obs, batch.actions), temperature)
-    loss = lfiw.classifier_loss(ratio_net, batch.obs, batch.actions, fast.obs, fast.actions)
-    ratio_optimizer.zero_grad()
-    loss.backward()
-    ratio_optimizer.step()
-    return critic_weights, loss.detach()
-
-
+# The sparse-reward shaping of Table 2 (--reward-shaping), one call in the loop: skip it to read SAC + MaCN + MaPER alone.
 def shaping_step(shaper, shaper_optimizer, batch, global_step: int):
     """CE/IE reward shaping (--reward-shaping, Table 2): the bonus of the shaping networks before their step on the
     batch. Returns it and their loss."""
@@ -605,8 +593,8 @@ if __name__ == "__main__":
                         batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                         critic_weights = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
                         bonus = None
-                        if args.replay == "lfiw":  # variant: LfIW's weights for the critic instead
-                            critic_weights, lfiw_loss = lfiw_step(ratio_net, ratio_optimizer, batch,
+                        if args.replay == "lfiw":  # variant (Fig. 4(a)): LfIW's weights for the critic instead
+                            critic_weights, lfiw_loss = lfiw.step(ratio_net, ratio_optimizer, batch,
                                                                   fast_rb.sample(args.batch_size), args.lfiw_temperature)
                         if args.reward_shaping != "none":  # variant: a shaping bonus on the reward
                             bonus, shaping_loss = shaping_step(shaper, shaper_optimizer, batch, global_step)

@@ -338,18 +338,6 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
-# The paper's comparison with LfIW (Fig. 4(a)), one call in the loop: skip it to read TD3 + MaCN + MaPER alone.
-def lfiw_step(ratio_net, ratio_optimizer, batch, fast, temperature: float):
-    """LfIW (Sinha et al. 2020, --replay lfiw): the critic's weights from the density-ratio network, taken before its
-    classifier step on the replay's batch against the fast buffer's newest transitions. Returns them and its loss."""
-    critic_weights = lfiw.weights(ratio_net(batch.obs, batch.actions), temperature)
-    loss = lfiw.classifier_loss(ratio_net, batch.obs, batch.actions, fast.obs, fast.actions)
-    ratio_optimizer.zero_grad()
-    loss.backward()
-    ratio_optimizer.step()
-    return critic_weights, loss.detach()
-
-
 def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
     """`episodes` episodes of the policy without exploration noise; episode i starts from
     reset(seed=seed + i), so every evaluation of a run sees the same start states. Per episode: the return, the discounted return
@@ -558,8 +546,8 @@ if __name__ == "__main__":
                     for _ in range(args.gradient_steps):
                         batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
                         critic_weights = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
-                        if args.replay == "lfiw":  # variant: LfIW's weights for the critic instead
-                            critic_weights, lfiw_loss = lfiw_step(ratio_net, ratio_optimizer, batch,
+                        if args.replay == "lfiw":  # variant (Fig. 4(a)): LfIW's weights for the critic instead
+                            critic_weights, lfiw_loss = lfiw.step(ratio_net, ratio_optimizer, batch,
                                                                   fast_rb.sample(args.batch_size), args.lfiw_temperature)
                         delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
                                                                    args.gamma, args.td_reward, args.policy_noise,

@@ -50,3 +50,14 @@ def classifier_loss(ratio: DensityRatio, slow_obs, slow_actions, fast_obs, fast_
     slow, fast = ratio(slow_obs, slow_actions), ratio(fast_obs, fast_actions)
     return F.binary_cross_entropy_with_logits(slow, torch.zeros_like(slow)) + \
         F.binary_cross_entropy_with_logits(fast, torch.ones_like(fast))
+
+
+def step(ratio: DensityRatio, optimizer, batch, fast, temperature: float):
+    """One LfIW step of SAC's or TD3's loop: the critic's weights for `batch` from the ratio network, taken before
+    its classifier step on `batch` (slow) against `fast` (the newest transitions). Returns them and the loss."""
+    critic_weights = weights(ratio(batch.obs, batch.actions), temperature)
+    loss = classifier_loss(ratio, batch.obs, batch.actions, fast.obs, fast.actions)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return critic_weights, loss.detach()

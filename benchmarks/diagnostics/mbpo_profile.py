@@ -56,6 +56,8 @@ def sac_agent(replay: str) -> dict:
     k = 3 if replay == "maper" else 1
     adam = dict(lr=3e-4, fused=True)
     return dict(replay=replay, critics=critics, actor=actor, log_alpha=log_alpha, online=online,
+                errors=lambda batch, alpha: mbpo.critic_errors(*critics, actor, alpha, batch, 0.99, "model")[:2],
+                min_q=lambda obs, pi: torch.min(critics[0](obs, pi)[0], critics[1](obs, pi)[0]),
                 target=[*critics[2].parameters(), *critics[3].parameters()], pools=pools,
                 q_opt=torch.optim.Adam(online, **adam), actor_opt=torch.optim.Adam(actor.parameters(), **adam),
                 alpha_opt=torch.optim.Adam([log_alpha], **adam), xi=torch.ones(k), weights=DynamicLossWeights(k))
@@ -68,26 +70,25 @@ def sac_update(a: dict, n_real: int = 12, n_model: int = 244) -> None:
 
 def sac_update_losses(a: dict, n_real: int = 12, n_model: int = 244) -> list:
     """sac_update, returning its critic and actor losses."""
-    qf1, qf2, qf1_target, qf2_target = a["critics"]
     rb, pool = a["pools"]
     alpha = a["log_alpha"].exp().detach()
     batch = mbpo.mixed_batch(rb, pool, n_real, n_model, 1.0)
     w = batch.weights
-    delta_q, squared, _ = mbpo.critic_errors(qf1, qf2, qf1_target, qf2_target, a["actor"], alpha, batch, 0.99, "model")
+    delta_q, squared = a["errors"](batch, alpha)  # Eq. (4)'s errors of both twins
     component_losses = (w * squared).mean(2).sum(1)
     qf_loss = (a["xi"] * component_losses).sum()  # Eq. (5)
     a["q_opt"].zero_grad()
     qf_loss.backward()
     a["q_opt"].step()
-    qf1.requires_grad_(False)
-    qf2.requires_grad_(False)
+    for p in a["online"]:
+        p.requires_grad_(False)
     pi, log_pi = a["actor"].get_action(batch.obs)
-    actor_loss = (w * (alpha * log_pi - torch.min(qf1(batch.obs, pi)[0], qf2(batch.obs, pi)[0]))).mean()
+    actor_loss = (w * (alpha * log_pi - a["min_q"](batch.obs, pi))).mean()
     a["actor_opt"].zero_grad()
     actor_loss.backward()
     a["actor_opt"].step()
-    qf1.requires_grad_(True)
-    qf2.requires_grad_(True)
+    for p in a["online"]:
+        p.requires_grad_(True)
     alpha_loss = (w * (-a["log_alpha"].exp() * (log_pi.detach() - 1.0))).mean()
     a["alpha_opt"].zero_grad()
     alpha_loss.backward()
@@ -147,59 +148,32 @@ class BatchedTwins(torch.nn.Module):
 
 
 def batched_agent(replay: str) -> dict:
-    """sac_agent(replay) with its critics made one BatchedTwins and its targets another (the same weights)."""
+    """sac_agent(replay) with its critics made one BatchedTwins and its targets another (the same weights): the same
+    update, Eq. (4)'s errors written for (2, B) outputs."""
     a = sac_agent(replay)
     qf, qf_target = BatchedTwins(*a["critics"][:2]), BatchedTwins(*a["critics"][2:])
+
+    def errors(batch, alpha):
+        q, r_hat, s_hat = qf(batch.obs, batch.actions)
+        with torch.no_grad():
+            next_actions, next_log_pi = a["actor"].get_action(batch.next_obs)
+            q_next = qf_target(batch.next_obs, next_actions)[0]
+            reward = 0.5 * (r_hat[0] + r_hat[1]) if r_hat is not None else batch.rewards
+            v_next = torch.min(q_next[0], q_next[1]) - alpha * next_log_pi
+            target = reward + 0.99 * (1.0 - batch.terminations) * v_next
+        delta_q = q - target
+        squared = [delta_q.square()]
+        if r_hat is not None:
+            squared += [(r_hat - batch.rewards).square(), (s_hat - batch.next_obs).square().mean(2)]
+        return delta_q, torch.stack(squared)
+
+    def min_q(obs, pi):
+        q = qf(obs, pi)[0]
+        return torch.min(q[0], q[1])
+
     a.update(critics=[qf, qf_target], online=list(qf.parameters()), target=list(qf_target.parameters()),
-             q_opt=torch.optim.Adam(qf.parameters(), lr=3e-4, fused=True))
+             q_opt=torch.optim.Adam(qf.parameters(), lr=3e-4, fused=True), errors=errors, min_q=min_q)
     return a
-
-
-def batched_update(a: dict, n_real: int = 12, n_model: int = 244) -> list:
-    """sac_update_losses with the batched twins: the same maths, Eq. (4)'s errors written for (2, B) outputs."""
-    qf, qf_target = a["critics"]
-    rb, pool = a["pools"]
-    alpha = a["log_alpha"].exp().detach()
-    batch = mbpo.mixed_batch(rb, pool, n_real, n_model, 1.0)
-    w = batch.weights
-    q, r_hat, s_hat = qf(batch.obs, batch.actions)
-    with torch.no_grad():
-        next_actions, next_log_pi = a["actor"].get_action(batch.next_obs)
-        q_next = qf_target(batch.next_obs, next_actions)[0]
-        reward = 0.5 * (r_hat[0] + r_hat[1]) if r_hat is not None else batch.rewards
-        target = reward + 0.99 * (1.0 - batch.terminations) * (torch.min(q_next[0], q_next[1]) - alpha * next_log_pi)
-    delta_q = q - target
-    squared = [delta_q.square()]
-    if r_hat is not None:
-        squared += [(r_hat - batch.rewards).square(), (s_hat - batch.next_obs).square().mean(2)]
-    squared = torch.stack(squared)
-    component_losses = (w * squared).mean(2).sum(1)
-    qf_loss = (a["xi"] * component_losses).sum()
-    a["q_opt"].zero_grad()
-    qf_loss.backward()
-    a["q_opt"].step()
-    qf.requires_grad_(False)
-    pi, log_pi = a["actor"].get_action(batch.obs)
-    q_pi = qf(batch.obs, pi)[0]
-    actor_loss = (w * (alpha * log_pi - torch.min(q_pi[0], q_pi[1]))).mean()
-    a["actor_opt"].zero_grad()
-    actor_loss.backward()
-    a["actor_opt"].step()
-    qf.requires_grad_(True)
-    alpha_loss = (w * (-a["log_alpha"].exp() * (log_pi.detach() - 1.0))).mean()
-    a["alpha_opt"].zero_grad()
-    alpha_loss.backward()
-    a["alpha_opt"].step()
-    with torch.no_grad():
-        mbpo.soft_update(a["target"], a["online"], 0.005)
-        if a["replay"] != "uniform":
-            sigma = mbpo.priorities(delta_q, squared, a["xi"], a["replay"]).cpu().numpy()
-            rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
-            pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
-        a["weights"].add(component_losses)
-    if a["weights"].steps == 64:
-        a["xi"] = torch.as_tensor(a["weights"].end_window(), dtype=torch.float32)
-    return [qf_loss.detach(), actor_loss.detach()]
 
 
 def compare_batched_twins(replay: str, rounds: int = 12, steps: int = 40) -> str:
@@ -212,13 +186,13 @@ def compare_batched_twins(replay: str, rounds: int = 12, steps: int = 40) -> str
         torch.manual_seed(i)
         expected = sac_update_losses(separate)
         torch.manual_seed(i)
-        same &= all(torch.equal(x, y) for x, y in zip(expected, batched_update(batched)))
+        same &= all(torch.equal(x, y) for x, y in zip(expected, sac_update_losses(batched)))
     times = {"separate": [], "batched": []}
     for round_ in range(rounds + 2):
-        for name, agent, update in (("separate", separate, sac_update), ("batched", batched, batched_update)):
+        for name, agent in (("separate", separate), ("batched", batched)):
             start = time.perf_counter()
             for _ in range(steps):
-                update(agent)
+                sac_update(agent)
             if round_ >= 2:
                 times[name].append((time.perf_counter() - start) / steps)
     a, b = np.median(times["separate"]), np.median(times["batched"])
