@@ -33,6 +33,12 @@ What SB3 does not match, and is left as SB3 does it (the point is a peer, not a 
   - Adam's epsilon: torch's default 1e-8 on both sides
   - the schedule's phase: SB3 trains after every 64 collected steps once past learning_starts, we after
     every env step that is a multiple of 64 past learning_starts; both do 64 gradient steps per 64 env steps
+  - TD3's warm-up: SB3 adds its exploration noise N(0, 0.1) to the 10,000 uniformly random warm-up actions too
+    (OffPolicyAlgorithm._sample_action adds the noise after either branch, then clips to [-1, 1]), ours adds
+    it to the policy's actions only, so SB3's first episodes differ from ours and its warm-up actions sit a
+    little more at the bounds; SAC has no action noise, so its warm-up is the same on both sides. Removing it
+    here would mean switching SB3's noise on between rollouts of 64 steps (10,000 is no multiple of 64), so it
+    is left as SB3 does it
 Evaluation: ours exactly, 10 episodes of the deterministic policy every 10,000 env steps and at the end,
 episode i of every evaluation from reset(seed=seed + 10,000 + i) of a separate, plain env.
 """
