@@ -741,7 +741,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_mbpo.py", args=asdict(args), run_name=run_name, global_step=global_step,
                              last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
                              epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
-                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=checkpoint.to_device(window_stats, "cpu"),
+                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats,
                              beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              rollout_gen=rollout_gen.get_state(),
                              real_pool=rb.state_dict() if args.save_buffer else None,

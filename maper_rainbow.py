@@ -656,7 +656,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
                              global_step=global_step, updates=updates, train_seconds=train_seconds,
                              last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
-                             window_stats=checkpoint.to_device(window_stats, "cpu"), rng=checkpoint.rng_states(device, **generators()),
+                             window_stats=window_stats, rng=checkpoint.rng_states(device, **generators()),
                              beta_horizon=beta_horizon, replay=rb.state_dict() if args.save_buffer else None), path)
 
     if args.track:

@@ -536,7 +536,7 @@ if __name__ == "__main__":
                              global_step=iteration * args.num_envs,
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
-                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=checkpoint.to_device(window_stats, "cpu"),
+                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats,
                              beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              buffer=rb.state_dict() if args.save_buffer else None,
                              fast_buffer=fast_rb.state_dict() if args.save_buffer and args.replay == "lfiw" else None),

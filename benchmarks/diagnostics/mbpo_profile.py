@@ -63,13 +63,8 @@ def sac_agent(replay: str) -> dict:
                 alpha_opt=torch.optim.Adam([log_alpha], **adam), xi=torch.ones(k), weights=DynamicLossWeights(k))
 
 
-def sac_update(a: dict, n_real: int = 12, n_model: int = 244) -> None:
-    """One SAC update as maper_mbpo.py's loop makes it (Table B.2: batch 256, 5% real)."""
-    sac_update_losses(a, n_real, n_model)
-
-
-def sac_update_losses(a: dict, n_real: int = 12, n_model: int = 244) -> list:
-    """sac_update, returning its critic and actor losses."""
+def sac_update(a: dict, n_real: int = 12, n_model: int = 244) -> list:
+    """One SAC update as maper_mbpo.py's loop makes it (Table B.2: batch 256, 5% real); its critic and actor losses."""
     rb, pool = a["pools"]
     alpha = a["log_alpha"].exp().detach()
     batch = mbpo.mixed_batch(rb, pool, n_real, n_model, 1.0)
@@ -184,9 +179,9 @@ def compare_batched_twins(replay: str, rounds: int = 12, steps: int = 40) -> str
     same = True
     for i in range(5):
         torch.manual_seed(i)
-        expected = sac_update_losses(separate)
+        expected = sac_update(separate)
         torch.manual_seed(i)
-        same &= all(torch.equal(x, y) for x, y in zip(expected, sac_update_losses(batched)))
+        same &= all(torch.equal(x, y) for x, y in zip(expected, sac_update(batched)))
     times = {"separate": [], "batched": []}
     for round_ in range(rounds + 2):
         for name, agent in (("separate", separate), ("batched", batched)):
