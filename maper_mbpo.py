@@ -20,6 +20,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from common import Batch, DynamicLossWeights, ReplayBuffer, checkpoint
+from common.evaluation import evaluate_policy, log_evaluation
 
 
 @dataclass
@@ -584,61 +585,22 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
 
 
 def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
-    """`episodes` episodes of the deterministic policy tanh(mu(s)); episode i starts from reset(seed=seed + i), so every
-    evaluation of a run sees the same start states. Per episode: the return, the discounted return
-    sum_t gamma^t r_t, and the critics' estimate of it at the start, min(Q1, Q2)(s_0, a_0) (over- or
-    under-estimation, Figure 1(c); an episode cut by the time limit is discounted as it stands)."""
-    returns, discounted, q_estimates = [], [], []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        rewards, done = [], False
-        while not done:
-            with torch.no_grad():
-                state = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
-                action = actor.mean_action(state)
-                if not rewards:  # the episode's first state and action
-                    q_estimates.append(torch.min(qf1(state, action)[0], qf2(state, action)[0]).item())
-            obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
-            rewards.append(float(reward))
-            done = terminated or truncated
-        returns.append(sum(rewards))
-        discounted.append(float(np.sum(np.array(rewards) * gamma ** np.arange(len(rewards)))))
-    return dict(returns=returns, discounted=discounted, q_estimates=q_estimates)
-
-
-def log_evaluation(writer, evaluation: dict, step: int, started: tuple = None) -> None:
-    """The evaluation's means to TensorBoard; with `started` = (time, step) of this process's start, also one line on
-    stderr: a run with no terminal (a log file, a cluster job) shows no progress bar, and would print nothing else."""
-    writer.add_scalar("eval/episodic_return", np.mean(evaluation["returns"]), step)
-    writer.add_scalar("eval/discounted_return", np.mean(evaluation["discounted"]), step)
-    writer.add_scalar("eval/q_estimate", np.mean(evaluation["q_estimates"]), step)
-    if started is not None:
-        elapsed = time.time() - started[0]
-        print(f"step {step}: evaluation return {np.mean(evaluation['returns']):.1f}, "
-              f"{(step - started[1]) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s", file=sys.stderr, flush=True)
+    """`episodes` episodes of SAC's deterministic policy tanh(mu(s)), and the critics' estimate min(Q1, Q2) at each
+    start (common/evaluation.py)."""
+    q_value = lambda s, a: torch.min(qf1(s, a)[0], qf2(s, a)[0])  # noqa: E731
+    return evaluate_policy(actor.mean_action, q_value, env, episodes, seed, device, gamma)
 
 
 if __name__ == "__main__":
     args = resolve_defaults(tyro.cli(Args))
     check_args(args)
     check_env(args.env_id)
-    resumed = None
-    if args.resume:  # refused here, before anything runs, if it is not this run's
-        try:
-            resumed = checkpoint.load(args.resume, "maper_mbpo.py", asdict(args))
-        except checkpoint.CheckpointError as e:
-            fail(str(e))
-        if args.run_name not in (None, resumed["run_name"]):
-            fail(f"--resume {args.resume} continues run {resumed['run_name']!r}, not --run-name {args.run_name!r}")
+    resumed, run_name, checkpoint_path, checkpointing = checkpoint.resolve_run(args, "maper_mbpo.py")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    run_name = resumed["run_name"] if resumed else (
-        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
-    checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
-    checkpointing = args.save_model or args.checkpoint_frequency > 0
     terminal_fn = TERMINATION[SUPPORTED[args.env_id]]
 
     env = make_env(args.env_id)()
@@ -709,18 +671,10 @@ if __name__ == "__main__":
     # without the replay, that many steps after the checkpoint (refilled by the policy)
     start_step, last_eval_step, training_starts = 0, None, args.learning_starts
     if resumed:  # everything the loop depends on, as it was after env step `start_step`
-        try:
-            for name, module in modules.items():
-                checkpoint.load_into(module, resumed[name], name)
-            loss_weights.load_state_dict(resumed["loss_weights"], device)
-            if resumed["real_pool"] is not None:
-                checkpoint.load_into(rb, resumed["real_pool"], "real pool")
-                checkpoint.load_into(pool, resumed["model_pool"], "model pool")
-        except checkpoint.CheckpointError as e:
-            fail(f"--resume {args.resume}: {e}")
+        xi, window_stats = checkpoint.restore(resumed, "maper_mbpo.py", args.resume, modules, loss_weights, device,
+                                              dict(real_pool=(rb, "real pool"), model_pool=(pool, "model pool")))
         with torch.no_grad():
             log_alpha.copy_(resumed["log_alpha"])
-        xi, window_stats = resumed["xi"].to(device), checkpoint.to_device(resumed["window_stats"], device)
         elites = resumed["elites"].to(device)
         rollout_gen.set_state(resumed["rollout_gen"])
         start_step, last_eval_step = resumed["global_step"], resumed["last_eval_step"]
@@ -764,173 +718,149 @@ if __name__ == "__main__":
     progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
     eval_lines = (start_time, start_step) if progress.disable else None  # no terminal: a line per eval
     global_step = start_step
-    with checkpoint.StopSignals() as stop:
-        try:
-            for global_step in range(start_step + 1, args.total_timesteps + 1):
-                epoch = (global_step - 1) // args.steps_per_epoch
-                learning = global_step > training_starts
-                if learning and learning_start_time is None:  # the first learning step (of this process: a resumed run too)
-                    learning_start_time, learning_start_step = time.time(), global_step - 1
-                if learning and (global_step - training_starts - 1) % args.model_train_frequency == 0:
-                    # retrain the model on all real data, then a batch of branched rollouts from real states
-                    t0 = time.time()
-                    n = len(rb)
-                    inputs = torch.cat([rb.obs[:n], rb.actions[:n]], 1)
-                    targets = torch.cat([rb.rewards[:n, None], rb.next_obs[:n] - rb.obs[:n]], 1)
-                    elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets, args, model_rng)
-                    t1 = time.time()
-                    if horizon(args.rollout_schedule, epoch) != h:
-                        h = horizon(args.rollout_schedule, epoch)
-                        pool = resized(pool, model_pool_capacity(args, h))
-                    rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
-                            rollout_gen)
-                    if device.type == "cuda":  # the rollouts' kernels done before their time is read
-                        torch.cuda.synchronize(device)
-                    seconds["model_training"] += t1 - t0
-                    seconds["rollouts"] += time.time() - t1
-                    writer.add_scalar("losses/model_train_loss", train_nll, global_step)
-                    writer.add_scalar("losses/model_holdout_loss", holdout_mse, global_step)
-                    writer.add_scalar("charts/model_epochs", model_epochs, global_step)
-                    writer.add_scalar("charts/rollout_horizon", h, global_step)
-                    writer.add_scalar("charts/model_pool_size", len(pool), global_step)
+    # the run's lifecycle (common/checkpoint.py): stop signals, periodic checkpoints, the state at an error, the final
+    # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
+    with checkpoint.Lifecycle("maper_mbpo.py", save_checkpoint, checkpoint_path, checkpointing, args.checkpoint_frequency,
+                              start_step, args.total_timesteps, close=(writer.close, env.close, eval_env.close)) as run:
+        for global_step in range(start_step + 1, args.total_timesteps + 1):
+            epoch = (global_step - 1) // args.steps_per_epoch
+            learning = global_step > training_starts
+            if learning and learning_start_time is None:  # the first learning step (of this process: a resumed run too)
+                learning_start_time, learning_start_step = time.time(), global_step - 1
+            if learning and (global_step - training_starts - 1) % args.model_train_frequency == 0:
+                # retrain the model on all real data, then a batch of branched rollouts from real states
+                t0 = time.time()
+                n = len(rb)
+                inputs = torch.cat([rb.obs[:n], rb.actions[:n]], 1)
+                targets = torch.cat([rb.rewards[:n, None], rb.next_obs[:n] - rb.obs[:n]], 1)
+                elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets, args, model_rng)
+                t1 = time.time()
+                if horizon(args.rollout_schedule, epoch) != h:
+                    h = horizon(args.rollout_schedule, epoch)
+                    pool = resized(pool, model_pool_capacity(args, h))
+                rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
+                        rollout_gen)
+                if device.type == "cuda":  # the rollouts' kernels done before their time is read
+                    torch.cuda.synchronize(device)
+                seconds["model_training"] += t1 - t0
+                seconds["rollouts"] += time.time() - t1
+                writer.add_scalar("losses/model_train_loss", train_nll, global_step)
+                writer.add_scalar("losses/model_holdout_loss", holdout_mse, global_step)
+                writer.add_scalar("charts/model_epochs", model_epochs, global_step)
+                writer.add_scalar("charts/rollout_horizon", h, global_step)
+                writer.add_scalar("charts/model_pool_size", len(pool), global_step)
 
-                if global_step > args.learning_starts:  # random actions before, the policy after
+            if global_step > args.learning_starts:  # random actions before, the policy after
+                with torch.no_grad():
+                    action, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+                action = action[0].cpu().numpy()
+            else:
+                action = env.action_space.sample()
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            # store s_{t+1} (the true last observation also at a truncation, which bootstraps) and
+            # `terminated`; the next stored transition starts from the reset observation
+            rb.add(obs[None], next_obs[None], action[None], [reward], [terminated])
+            if terminated or truncated:
+                writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+                writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+                progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.1f}", refresh=False)
+                obs, _ = env.reset()
+            else:
+                obs = next_obs
+
+            if learning:
+                t0 = time.time()
+                beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
+                for _ in range(args.updates_per_step):
+                    batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
+                    w = batch.weights
+                    delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
+                                                               args.gamma, args.td_reward)
+                    component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                    qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                    q_optimizer.zero_grad()
+                    qf_loss.backward()
+                    q_optimizer.step()
+                    epoch_updates += 1
+
+                    # actor and temperature, importance-weighted too (Algorithm 1, line 8)
+                    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                    qf2.requires_grad_(False)
+                    pi, log_pi = actor.get_action(batch.obs)
+                    q1_pi, _, _ = qf1(batch.obs, pi)
+                    q2_pi, _, _ = qf2(batch.obs, pi)
+                    actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
+                    actor_optimizer.zero_grad()
+                    actor_loss.backward()
+                    actor_optimizer.step()
+                    qf1.requires_grad_(True)
+                    qf2.requires_grad_(True)
+                    if args.autotune:
+                        alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
+                        alpha_optimizer.zero_grad()
+                        alpha_loss.backward()
+                        alpha_optimizer.step()
+                        alpha = log_alpha.exp().detach()
+                    else:
+                        alpha_loss = torch.zeros((), device=device)
+
                     with torch.no_grad():
-                        action, _ = actor.get_action(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
-                    action = action[0].cpu().numpy()
-                else:
-                    action = env.action_space.sample()
-                next_obs, reward, terminated, truncated, info = env.step(action)
-                # store s_{t+1} (the true last observation also at a truncation, which bootstraps) and
-                # `terminated`; the next stored transition starts from the reset observation
-                rb.add(obs[None], next_obs[None], action[None], [reward], [terminated])
-                if terminated or truncated:
-                    writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
-                    writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
-                    progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.1f}", refresh=False)
-                    obs, _ = env.reset()
-                else:
-                    obs = next_obs
+                        soft_update(target_params, online_params, args.tau)
+                        # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
+                        if args.replay != "uniform":
+                            sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
+                            if n_real:
+                                rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
+                            if n_model:
+                                pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
+                        # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
+                        loss_weights.add(component_losses)
 
-                if learning:
-                    t0 = time.time()
-                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
-                    for _ in range(args.updates_per_step):
-                        batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
-                        w = batch.weights
-                        delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
-                                                                   args.gamma, args.td_reward)
-                        component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
-                        qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                        q_optimizer.zero_grad()
-                        qf_loss.backward()
-                        q_optimizer.step()
-                        epoch_updates += 1
+                        stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss,
+                                 "losses/alpha_loss": alpha_loss, "losses/alpha": log_alpha.exp(),
+                                 "charts/q_estimate": q_values.mean()}
+                        stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
+                        if args.replay != "uniform":
+                            stats["charts/is_weight_mean"] = w.mean()
+                        row = torch.stack(list(stats.values()))
+                        window_stats = row if window_stats is None else window_stats.add_(row)
 
-                        # actor and temperature, importance-weighted too (Algorithm 1, line 8)
-                        qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                        qf2.requires_grad_(False)
-                        pi, log_pi = actor.get_action(batch.obs)
-                        q1_pi, _, _ = qf1(batch.obs, pi)
-                        q2_pi, _, _ = qf2(batch.obs, pi)
-                        actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
-                        actor_optimizer.zero_grad()
-                        actor_loss.backward()
-                        actor_optimizer.step()
-                        qf1.requires_grad_(True)
-                        qf2.requires_grad_(True)
-                        if args.autotune:
-                            alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
-                            alpha_optimizer.zero_grad()
-                            alpha_loss.backward()
-                            alpha_optimizer.step()
-                            alpha = log_alpha.exp().detach()
-                        else:
-                            alpha_loss = torch.zeros((), device=device)
+                    if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                        xi_values = loss_weights.end_window()
+                        xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                        window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
+                        checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
+                        for name, value in window_means.items():
+                            writer.add_scalar(name, value, global_step)
+                        for c, value in zip(components, xi_values):
+                            writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                        writer.add_scalar("charts/beta", beta, global_step)
+                        sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                        writer.add_scalar("charts/SPS", sps, global_step)
+                        window_stats = None
+                if device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
+                    torch.cuda.synchronize(device)
+                seconds["sac_updates"] += time.time() - t0
 
-                        with torch.no_grad():
-                            soft_update(target_params, online_params, args.tau)
-                            # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
-                            if args.replay != "uniform":
-                                sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
-                                if n_real:
-                                    rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
-                                if n_model:
-                                    pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
-                            # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                            loss_weights.add(component_losses)
-
-                            stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss,
-                                     "losses/alpha_loss": alpha_loss, "losses/alpha": log_alpha.exp(),
-                                     "charts/q_estimate": q_values.mean()}
-                            stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
-                            if args.replay != "uniform":
-                                stats["charts/is_weight_mean"] = w.mean()
-                            row = torch.stack(list(stats.values()))
-                            window_stats = row if window_stats is None else window_stats.add_(row)
-
-                        if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                            xi_values = loss_weights.end_window()
-                            xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                            window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                            checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                            for name, value in window_means.items():
-                                writer.add_scalar(name, value, global_step)
-                            for c, value in zip(components, xi_values):
-                                writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                            writer.add_scalar("charts/beta", beta, global_step)
-                            sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                            writer.add_scalar("charts/SPS", sps, global_step)
-                            window_stats = None
-                    if device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
-                        torch.cuda.synchronize(device)
-                    seconds["sac_updates"] += time.time() - t0
-
-                if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:
-                    for name, value in seconds.items():  # wall-clock of this epoch's parts
-                        writer.add_scalar(f"time/{name}_s", value, global_step)
-                    if epoch_updates:  # SAC updates alone, sampling and priority updates included
-                        writer.add_scalar("charts/gradient_steps_per_second", epoch_updates / seconds["sac_updates"], global_step)
-                    seconds, epoch_updates = dict.fromkeys(seconds, 0.0), 0
-                if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-                    evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
-                                          args.gamma)
-                    log_evaluation(writer, evaluation, global_step, eval_lines)
-                    next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
-                progress.update(1)
-                if args.checkpoint_frequency and global_step % args.checkpoint_frequency == 0:
-                    save_checkpoint(global_step)
-                if stop.received:
-                    break
-            progress.close()
-            if stop.received:
-                if checkpointing:
-                    save_checkpoint(global_step)
-                raise SystemExit(stop.exit_code)
-
-            if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:  # the final policy
+            if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:
+                for name, value in seconds.items():  # wall-clock of this epoch's parts
+                    writer.add_scalar(f"time/{name}_s", value, global_step)
+                if epoch_updates:  # SAC updates alone, sampling and priority updates included
+                    writer.add_scalar("charts/gradient_steps_per_second", epoch_updates / seconds["sac_updates"], global_step)
+                seconds, epoch_updates = dict.fromkeys(seconds, 0.0), 0
+            if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                 evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                       args.gamma)
-                log_evaluation(writer, evaluation, args.total_timesteps, eval_lines)
-                last_eval_step = args.total_timesteps
-            if checkpointing:
-                save_checkpoint(global_step)
-                print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
-        except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
-            # the last good checkpoint stays, for --resume and run.py's retries
-            error_saved = checkpointing and checkpoint.save_at_error(
-                lambda: save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path)), "maper_mbpo.py")
-            where = checkpoint.where_stopped("maper_mbpo.py", global_step, checkpoint_path if checkpointing else None, error_saved)
-            if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
-                raise SystemExit(f"{where}: {e}") from None
-            print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
-            raise
-        finally:
-            writer.close()
-            env.close()
-            eval_env.close()
-            if stop.received:
-                print(f"maper_mbpo.py: stopped by {stop.received} at step {global_step}"
-                      + (f"; resume with --resume {checkpoint_path}" if checkpointing else " (no checkpoint: "
-                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)
+                log_evaluation(writer, evaluation, global_step, eval_lines)
+                next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+            progress.update(1)
+            run.save_if_due(global_step)
+            if run.stop:
+                break
+        progress.close()
+        if args.eval_episodes > 0 and last_eval_step != args.total_timesteps and not run.stop:  # the final policy
+            evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
+                                  args.gamma)
+            log_evaluation(writer, evaluation, args.total_timesteps, eval_lines)
+            last_eval_step = args.total_timesteps
     print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)

@@ -569,23 +569,12 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     check_args(args)
     check_env(args.env_id)
-    resumed = None
-    if args.resume:  # refused here, before anything runs, if it is not this run's
-        try:
-            resumed = checkpoint.load(args.resume, "maper_rainbow.py", asdict(args))
-        except checkpoint.CheckpointError as e:
-            fail(str(e))
-        if args.run_name not in (None, resumed["run_name"]):
-            fail(f"--resume {args.resume} continues run {resumed['run_name']!r}, not --run-name {args.run_name!r}")
+    resumed, run_name, checkpoint_path, checkpointing = checkpoint.resolve_run(args, "maper_rainbow.py")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    run_name = resumed["run_name"] if resumed else (
-        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
-    checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
-    checkpointing = args.save_model or args.checkpoint_frequency > 0
 
     env = make_env(args.env_id)
     env.action_space.seed(args.seed)
@@ -629,16 +618,10 @@ if __name__ == "__main__":
     # without the replay, that many steps after the checkpoint (refilled by the policy)
     start_step, updates, train_seconds, last_eval_step, training_starts = 0, 0, 0.0, None, args.learning_starts
     if resumed:  # everything the loop depends on, as it was after agent step `start_step`
-        try:
-            for name, module in modules.items():
-                checkpoint.load_into(module, resumed[name], name)
-            loss_weights.load_state_dict(resumed["loss_weights"], device)
-            if resumed["replay"] is not None:
-                checkpoint.load_into(rb, resumed["replay"], "frame replay")
-                rb.start_new_episode()
-        except checkpoint.CheckpointError as e:
-            fail(f"--resume {args.resume}: {e}")
-        xi, window_stats = resumed["xi"].to(device), checkpoint.to_device(resumed["window_stats"], device)
+        xi, window_stats = checkpoint.restore(resumed, "maper_rainbow.py", args.resume, modules, loss_weights, device,
+                                              dict(replay=(rb, "frame replay")))
+        if resumed["replay"] is not None:
+            rb.start_new_episode()  # (a fresh episode begins below)
         start_step, updates, train_seconds = resumed["global_step"], resumed["updates"], resumed["train_seconds"]
         last_eval_step = resumed["last_eval_step"]
         next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
@@ -678,142 +661,117 @@ if __name__ == "__main__":
     stack[-1] = frame
     progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
     global_step = start_step
-    with checkpoint.StopSignals() as stop:
-        try:
-            for global_step in range(start_step + 1, args.total_timesteps + 1):
-                learning = global_step > training_starts
-                acting = global_step > args.learning_starts  # random actions before, the policy after
-                action = act(q_network, stack, support, device) if acting else int(env.action_space.sample())
-                frame, reward, terminated, truncated, info = env.step(action)
-                # for learning only: rewards clipped to [-1, 1], and a lost life is terminal (no bootstrap)
-                life_lost = info.get("lives", 0) < lives
+    # the run's lifecycle (common/checkpoint.py): stop signals, periodic checkpoints, the state at an error, the final
+    # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
+    with checkpoint.Lifecycle("maper_rainbow.py", save_checkpoint, checkpoint_path, checkpointing, args.checkpoint_frequency,
+                              start_step, args.total_timesteps, close=(writer.close, env.close, eval_env.close)) as run:
+        for global_step in range(start_step + 1, args.total_timesteps + 1):
+            learning = global_step > training_starts
+            acting = global_step > args.learning_starts  # random actions before, the policy after
+            action = act(q_network, stack, support, device) if acting else int(env.action_space.sample())
+            frame, reward, terminated, truncated, info = env.step(action)
+            # for learning only: rewards clipped to [-1, 1], and a lost life is terminal (no bootstrap)
+            life_lost = info.get("lives", 0) < lives
+            lives = info.get("lives", 0)
+            end = terminated or truncated
+            rb.add(stack[-1], action, float(np.clip(reward, -1.0, 1.0)), terminated or life_lost, end,
+                   final_frame=frame if end else None)
+            if end:
+                writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+                writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+                progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.0f}", refresh=False)
+                frame, info = env.reset()
                 lives = info.get("lives", 0)
-                end = terminated or truncated
-                rb.add(stack[-1], action, float(np.clip(reward, -1.0, 1.0)), terminated or life_lost, end,
-                       final_frame=frame if end else None)
-                if end:
-                    writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
-                    writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
-                    progress.set_postfix(episodic_return=f"{float(info['episode']['r']):.0f}", refresh=False)
-                    frame, info = env.reset()
-                    lives = info.get("lives", 0)
-                    stack[:] = 0
-                else:
-                    stack = np.roll(stack, -1, 0)
-                stack[-1] = frame
+                stack[:] = 0
+            else:
+                stack = np.roll(stack, -1, 0)
+            stack[-1] = frame
 
-                if learning and global_step % args.train_frequency == 0:
-                    if learning_start_time is None:
-                        learning_start_time, learning_start_step = time.time(), global_step - 1
-                    t0 = time.time()
-                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
-                    q_network.reset_noise()  # new noise for acting and learning, every replay period
-                    target_network.reset_noise()
-                    batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                    w = batch.weights
-                    errors, (q_estimate, feature_variance) = losses(q_network, target_network, batch, support,
-                                                                    args.td_reward, args.v_min, args.v_max,
-                                                                    args.reward_error)
-                    component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
-                    loss = (xi * component_losses).sum()  # Eq. (5)
-                    if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
-                        norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
-                            component, trunk, retain_graph=True)])).item() for component in component_losses]
-                        loss_weights.observe_gradients(norms)  # for --loss-scale-cap
-                        for c, norm, x in zip(components, norms, xi.tolist()):
-                            writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
-                    optimizer.zero_grad()
-                    loss.backward()
-                    grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
-                    optimizer.step()
-                    updates += 1
-                    if updates % args.target_network_frequency == 0:
-                        target_network.load_state_dict(q_network.state_dict())
+            if learning and global_step % args.train_frequency == 0:
+                if learning_start_time is None:
+                    learning_start_time, learning_start_step = time.time(), global_step - 1
+                t0 = time.time()
+                beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
+                q_network.reset_noise()  # new noise for acting and learning, every replay period
+                target_network.reset_noise()
+                batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
+                w = batch.weights
+                errors, (q_estimate, feature_variance) = losses(q_network, target_network, batch, support,
+                                                                args.td_reward, args.v_min, args.v_max,
+                                                                args.reward_error)
+                component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
+                loss = (xi * component_losses).sum()  # Eq. (5)
+                if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
+                    norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
+                        component, trunk, retain_graph=True)])).item() for component in component_losses]
+                    loss_weights.observe_gradients(norms)  # for --loss-scale-cap
+                    for c, norm, x in zip(components, norms, xi.tolist()):
+                        writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
+                optimizer.zero_grad()
+                loss.backward()
+                grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                optimizer.step()
+                updates += 1
+                if updates % args.target_network_frequency == 0:
+                    target_network.load_state_dict(q_network.state_dict())
 
-                    with torch.no_grad():
-                        # Algorithm 1, line 9: new priorities of the sampled transitions
-                        if args.replay != "uniform":
-                            rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
-                        # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                        loss_weights.add(component_losses)
+                with torch.no_grad():
+                    # Algorithm 1, line 9: new priorities of the sampled transitions
+                    if args.replay != "uniform":
+                        rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
+                    # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
+                    loss_weights.add(component_losses)
 
-                        stats = {"losses/qf_loss": loss, "losses/c51_loss": component_losses[0],
-                                 "charts/q_estimate": q_estimate,
-                                 "charts/clip_fraction": (grad_norm > args.max_grad_norm).float(),
-                                 "charts/feature_variance": feature_variance}
-                        stats.update(zip(error_names, errors.mean(1)))
-                        if args.replay != "uniform":
-                            stats["charts/is_weight_mean"] = w.mean()
-                        row = torch.stack(list(stats.values()))
-                        window_stats = row if window_stats is None else window_stats.add_(row)
+                    stats = {"losses/qf_loss": loss, "losses/c51_loss": component_losses[0],
+                             "charts/q_estimate": q_estimate,
+                             "charts/clip_fraction": (grad_norm > args.max_grad_norm).float(),
+                             "charts/feature_variance": feature_variance}
+                    stats.update(zip(error_names, errors.mean(1)))
+                    if args.replay != "uniform":
+                        stats["charts/is_weight_mean"] = w.mean()
+                    row = torch.stack(list(stats.values()))
+                    window_stats = row if window_stats is None else window_stats.add_(row)
 
-                    if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                        xi_values = loss_weights.end_window()
-                        xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                        window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                        checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                        for name, value in window_means.items():
-                            writer.add_scalar(name, value, global_step)
-                        for c, value in zip(components, xi_values):
-                            writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                        writer.add_scalar("charts/beta", beta, global_step)
-                        sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                        writer.add_scalar("charts/SPS", sps, global_step)
-                        # gradient steps alone (sampling and priority updates included); the read-back of the
-                        # window's losses above has waited for the device
-                        gps = updates / max(train_seconds + time.time() - t0, 1e-9)
-                        writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                        window_stats = None
-                    if device.type == "cuda":  # the step's kernels done before its time is read
-                        torch.cuda.synchronize(device)
-                    train_seconds += time.time() - t0
+                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                    xi_values = loss_weights.end_window()
+                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                    window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
+                    checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
+                    for name, value in window_means.items():
+                        writer.add_scalar(name, value, global_step)
+                    for c, value in zip(components, xi_values):
+                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                    writer.add_scalar("charts/beta", beta, global_step)
+                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                    writer.add_scalar("charts/SPS", sps, global_step)
+                    # gradient steps alone (sampling and priority updates included); the read-back of the
+                    # window's losses above has waited for the device
+                    gps = updates / max(train_seconds + time.time() - t0, 1e-9)
+                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
+                    window_stats = None
+                if device.type == "cuda":  # the step's kernels done before its time is read
+                    torch.cuda.synchronize(device)
+                train_seconds += time.time() - t0
 
-                if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-                    scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
-                                      args.eval_epsilon, args.eval_max_steps, progress.write)
-                    writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
-                    if progress.disable:  # no terminal, so no progress bar: one line per evaluation
-                        elapsed = time.time() - start_time
-                        print(f"step {global_step}: evaluation return {np.mean(scores):.1f}, "
-                              f"{(global_step - start_step) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s",
-                              file=sys.stderr, flush=True)
-                    next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
-                progress.update(1)
-                if args.checkpoint_frequency and global_step % args.checkpoint_frequency == 0:
-                    save_checkpoint(global_step)
-                if stop.received:
-                    break
-            progress.close()
-            if stop.received:
-                if checkpointing:
-                    save_checkpoint(global_step)
-                raise SystemExit(stop.exit_code)
-
-            if args.eval_episodes > 0 and last_eval_step != args.total_timesteps:  # the final policy
+            if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                 scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
-                                  args.eval_epsilon, args.eval_max_steps, lambda line: print(line, file=sys.stderr, flush=True))
-                writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
-                print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
-                last_eval_step = args.total_timesteps
-            if checkpointing:
-                save_checkpoint(global_step)
-                print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
-        except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
-            # the last good checkpoint stays, for --resume and run.py's retries
-            error_saved = checkpointing and checkpoint.save_at_error(
-                lambda: save_checkpoint(global_step - 1, checkpoint.error_path(checkpoint_path)), "maper_rainbow.py")
-            where = checkpoint.where_stopped("maper_rainbow.py", global_step,
-                                             checkpoint_path if checkpointing else None, error_saved)
-            if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
-                raise SystemExit(f"{where}: {e}") from None
-            print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
-            raise
-        finally:
-            writer.close()
-            env.close()
-            eval_env.close()
-            if stop.received:
-                print(f"maper_rainbow.py: stopped by {stop.received} at step {global_step}"
-                      + (f"; resume with --resume {checkpoint_path}" if checkpointing else " (no checkpoint: "
-                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)
+                                  args.eval_epsilon, args.eval_max_steps, progress.write)
+                writer.add_scalar("eval/episodic_return", np.mean(scores), global_step)
+                if progress.disable:  # no terminal, so no progress bar: one line per evaluation
+                    elapsed = time.time() - start_time
+                    print(f"step {global_step}: evaluation return {np.mean(scores):.1f}, "
+                          f"{(global_step - start_step) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s",
+                          file=sys.stderr, flush=True)
+                next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+            progress.update(1)
+            run.save_if_due(global_step)
+            if run.stop:
+                break
+        progress.close()
+        if args.eval_episodes > 0 and last_eval_step != args.total_timesteps and not run.stop:  # the final policy
+            scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
+                              args.eval_epsilon, args.eval_max_steps, lambda line: print(line, file=sys.stderr, flush=True))
+            writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
+            print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
+            last_eval_step = args.total_timesteps
     print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)

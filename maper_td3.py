@@ -19,6 +19,8 @@ from tqdm import tqdm
 
 import common.envs  # registers SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
 from common import DynamicLossWeights, ReplayBuffer, checkpoint, lfiw
+from common.envs import real_next_obs
+from common.evaluation import evaluate_policy, log_evaluation
 
 
 @dataclass
@@ -186,27 +188,6 @@ def check_args(args: Args):
         fail("--save-buffer needs checkpoints: add --save-model or --checkpoint-frequency N")
 
 
-def check_env(env_id: str):
-    """Refuse an unknown id or an env TD3 cannot drive, before anything runs."""
-    if env_id.startswith("ALE/") or "NoFrameskip" in env_id:
-        fail(f"{env_id} is an Atari game (image observations, discrete actions); maper_td3.py needs continuous "
-             "actions. Atari games are for maper_rainbow.py")
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as e:
-        fail(f"unknown env id {env_id!r} ({e}). maper_td3.py takes continuous-control ids such as "
-             "HumanoidBulletEnv-v0, HopperBulletEnv-v0, Hopper-v5 or Pendulum-v1")
-    env = gym.make(env_id)
-    obs_space, act_space = env.observation_space, env.action_space
-    env.close()
-    if not isinstance(act_space, gym.spaces.Box):
-        fail(f"{env_id} has a {act_space} action space; TD3 needs continuous (Box) actions, "
-             "e.g. Pendulum-v1, HopperBulletEnv-v0 or Hopper-v5")
-    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
-        fail(f"{env_id} has observations {obs_space}; maper_td3.py needs a flat vector (Box of rank 1). "
-             "Use maper_rainbow.py for Atari images")
-
-
 def make_env(env_id: str, render_mode: Optional[str] = None, noise_std: float = 0.0):
     def thunk():
         env = gym.make(env_id, render_mode=render_mode)
@@ -222,18 +203,6 @@ def make_envs(env_id: str, num_envs: int, noise_std: float = 0.0) -> gym.vector.
     envs = gym.vector.SyncVectorEnv([make_env(env_id, noise_std=noise_std) for _ in range(num_envs)],
                                     autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
-
-
-def real_next_obs(next_obs: np.ndarray, infos: dict) -> np.ndarray:
-    """s_{t+1} of every env. With AutoresetMode.SAME_STEP an env whose episode just ended (terminated
-    or truncated) returns its reset observation; the true last observation is in infos["final_obs"],
-    and a truncated step must bootstrap from it."""
-    if "_final_obs" not in infos:
-        return next_obs
-    done = infos["_final_obs"]
-    real = next_obs.copy()
-    real[done] = np.stack(infos["final_obs"][done])
-    return real
 
 
 def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
@@ -339,62 +308,22 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
 
 
 def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
-    """`episodes` episodes of the policy without exploration noise; episode i starts from
-    reset(seed=seed + i), so every evaluation of a run sees the same start states. Per episode: the return, the discounted return
-    sum_t gamma^t r_t, and the critics' estimate of it at the start, min(Q1, Q2)(s_0, a_0) (over- or
-    under-estimation, Figure 1(c); an episode cut by the time limit is discounted as it stands)."""
-    returns, discounted, q_estimates = [], [], []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        rewards, done = [], False
-        while not done:
-            with torch.no_grad():
-                state = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
-                action = actor(state)
-                if not rewards:  # the episode's first state and action
-                    q1, q2 = qf1.q(state, action), qf2.q(state, action)
-                    q_estimates.append(torch.min(q1, q2).item())
-            obs, reward, terminated, truncated, _ = env.step(action[0].cpu().numpy())
-            rewards.append(float(reward))
-            done = terminated or truncated
-        returns.append(sum(rewards))
-        discounted.append(float(np.sum(np.array(rewards) * gamma ** np.arange(len(rewards)))))
-    return dict(returns=returns, discounted=discounted, q_estimates=q_estimates)
-
-
-def log_evaluation(writer, evaluation: dict, step: int, started: tuple = None) -> None:
-    """The evaluation's means to TensorBoard; with `started` = (time, step) of this process's start, also one line on
-    stderr: a run with no terminal (a log file, a cluster job) shows no progress bar, and would print nothing else."""
-    writer.add_scalar("eval/episodic_return", np.mean(evaluation["returns"]), step)
-    writer.add_scalar("eval/discounted_return", np.mean(evaluation["discounted"]), step)
-    writer.add_scalar("eval/q_estimate", np.mean(evaluation["q_estimates"]), step)
-    if started is not None:
-        elapsed = time.time() - started[0]
-        print(f"step {step}: evaluation return {np.mean(evaluation['returns']):.1f}, "
-              f"{(step - started[1]) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s", file=sys.stderr, flush=True)
+    """`episodes` episodes of the policy without exploration noise, and the critics' estimate min(Q1, Q2) at each
+    start (common/evaluation.py)."""
+    q_value = lambda s, a: torch.min(qf1.q(s, a), qf2.q(s, a))  # noqa: E731
+    return evaluate_policy(actor, q_value, env, episodes, seed, device, gamma)
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
     check_args(args)
-    check_env(args.env_id)
-    resumed = None
-    if args.resume:  # refused here, before anything runs, if it is not this run's
-        try:
-            resumed = checkpoint.load(args.resume, "maper_td3.py", asdict(args))
-        except checkpoint.CheckpointError as e:
-            fail(str(e))
-        if args.run_name not in (None, resumed["run_name"]):
-            fail(f"--resume {args.resume} continues run {resumed['run_name']!r}, not --run-name {args.run_name!r}")
+    common.envs.check_continuous_env(args.env_id, "maper_td3.py")
+    resumed, run_name, checkpoint_path, checkpointing = checkpoint.resolve_run(args, "maper_td3.py")
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    run_name = resumed["run_name"] if resumed else (
-        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
-    checkpoint_path = f"runs/{run_name}/{args.exp_name}.pt"
-    checkpointing = args.save_model or args.checkpoint_frequency > 0
 
     envs = make_envs(args.env_id, args.num_envs, args.env_noise_std)
     envs.action_space.seed(args.seed)
@@ -459,17 +388,9 @@ if __name__ == "__main__":
     # without the replay, that many steps after the checkpoint (refilled by the policy)
     start_iteration, critic_updates, train_seconds, last_eval_step, training_starts = 0, 0, 0.0, None, args.learning_starts
     if resumed:  # everything the loop depends on, as it was after iteration `start_iteration`
-        try:
-            for name, module in modules.items():
-                checkpoint.load_into(module, resumed[name], name)
-            loss_weights.load_state_dict(resumed["loss_weights"], device)
-            if resumed["buffer"] is not None:
-                checkpoint.load_into(rb, resumed["buffer"], "replay buffer")
-                if args.replay == "lfiw":
-                    checkpoint.load_into(fast_rb, resumed["fast_buffer"], "LfIW's fast buffer")
-        except checkpoint.CheckpointError as e:
-            fail(f"--resume {args.resume}: {e}")
-        xi, window_stats = resumed["xi"].to(device), checkpoint.to_device(resumed["window_stats"], device)
+        buffers = dict(buffer=(rb, "replay buffer"), **({"fast_buffer": (fast_rb, "LfIW's fast buffer")}
+                                                      if args.replay == "lfiw" else {}))
+        xi, window_stats = checkpoint.restore(resumed, "maper_td3.py", args.resume, modules, loss_weights, device, buffers)
         actor_loss = resumed["actor_loss"].to(device)
         start_iteration, critic_updates, train_seconds = resumed["iteration"], resumed["critic_updates"], resumed["train_seconds"]
         last_eval_step = resumed["last_eval_step"]
@@ -509,150 +430,127 @@ if __name__ == "__main__":
         obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
     else:
         obs, _ = envs.reset(seed=args.seed)
-    global_step, iteration = start_iteration * args.num_envs, start_iteration
+    global_step = start_iteration * args.num_envs
     progress = tqdm(total=iterations * args.num_envs, initial=global_step, unit="step", mininterval=2.0, disable=None)
     eval_lines = (start_time, start_iteration * args.num_envs) if progress.disable else None  # no terminal: a line per eval
-    with checkpoint.StopSignals() as stop:
-        try:
-            for iteration in range(start_iteration + 1, iterations + 1):
-                global_step += args.num_envs
-                if global_step <= args.learning_starts:
-                    actions = envs.action_space.sample()
-                else:
+    # the run's lifecycle (common/checkpoint.py): stop signals, periodic checkpoints, the state at an error, the final
+    # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
+    with checkpoint.Lifecycle("maper_td3.py", save_checkpoint, checkpoint_path, checkpointing, args.checkpoint_frequency,
+                              start_iteration, iterations, args.num_envs, close=(writer.close, envs.close, eval_env.close)) as run:
+        for iteration in range(start_iteration + 1, iterations + 1):
+            global_step += args.num_envs
+            if global_step <= args.learning_starts:
+                actions = envs.action_space.sample()
+            else:
+                with torch.no_grad():
+                    actions = actor(torch.as_tensor(obs, dtype=torch.float32, device=device))
+                    actions += torch.randn_like(actions) * args.exploration_noise * actor.action_scale
+                actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
+
+            next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+            if "episode" in infos:
+                for i in np.flatnonzero(infos["_episode"]):
+                    writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
+                    writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
+                    progress.set_postfix(episodic_return=f"{infos['episode']['r'][i]:.1f}", refresh=False)
+            # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
+            # step bootstraps, a terminal one does not, and no stored transition spans two episodes
+            transition = (obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
+            rb.add(*transition)
+            if args.replay == "lfiw":  # and into the fast buffer of the newest transitions
+                fast_rb.add(*transition)
+            obs = next_obs
+
+            # Algorithm 1, lines 6-10: once training has started, --gradient-steps updates every --train-frequency steps
+            updates = args.gradient_steps if global_step > training_starts and iteration % train_every == 0 else 0
+            if updates and learning_start_time is None:
+                learning_start_time, learning_start_step = time.time(), global_step
+            burst_start = time.time()
+            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
+            for _ in range(updates):
+                batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
+                critic_weights = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
+                if args.replay == "lfiw":  # variant (Fig. 4(a)): LfIW's weights for the critic instead
+                    critic_weights, lfiw_loss = lfiw.step(ratio_net, ratio_optimizer, batch,
+                                                          fast_rb.sample(args.batch_size), args.lfiw_temperature)
+                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
+                                                           args.gamma, args.td_reward, args.policy_noise,
+                                                           args.noise_clip)
+                # L_k = sum over twins of E[w * err_k^2]
+                component_losses = (critic_weights * squared).mean(2).sum(1)
+                qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                q_optimizer.zero_grad()
+                qf_loss.backward()
+                q_optimizer.step()
+                critic_updates += 1
+
+                # delayed policy update: the actor and all targets every `policy_frequency` critic
+                # updates; the actor's loss is importance-weighted too (Algorithm 1, line 8), LfIW's is not
+                # (its authors' code forbids it; batch.weights are all 1 there)
+                if critic_updates % args.policy_frequency == 0:
+                    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                    q1_pi = qf1.q(batch.obs, actor(batch.obs))
+                    actor_loss = -(batch.weights * q1_pi).mean()
+                    actor_optimizer.zero_grad()
+                    actor_loss.backward()
+                    actor_optimizer.step()
+                    qf1.requires_grad_(True)
                     with torch.no_grad():
-                        actions = actor(torch.as_tensor(obs, dtype=torch.float32, device=device))
-                        actions += torch.randn_like(actions) * args.exploration_noise * actor.action_scale
-                    actions = actions.cpu().numpy().clip(envs.single_action_space.low, envs.single_action_space.high)
+                        soft_update(target_params, online_params, args.tau)
 
-                next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-                if "episode" in infos:
-                    for i in np.flatnonzero(infos["_episode"]):
-                        writer.add_scalar("charts/episodic_return", infos["episode"]["r"][i], global_step)
-                        writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
-                        progress.set_postfix(episodic_return=f"{infos['episode']['r'][i]:.1f}", refresh=False)
-                # store s_{t+1} (the true last observation at an episode end) and `terminated`: a truncated
-                # step bootstraps, a terminal one does not, and no stored transition spans two episodes
-                transition = (obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
-                rb.add(*transition)
-                if args.replay == "lfiw":  # and into the fast buffer of the newest transitions
-                    fast_rb.add(*transition)
-                obs = next_obs
+                with torch.no_grad():
+                    # Algorithm 1, line 9: new priorities of the sampled transitions
+                    if rb.prioritized:
+                        sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority)
+                        rb.update_priorities(batch.indices, sigma)
+                    # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
+                    loss_weights.add(component_losses)
 
-                if global_step > training_starts and iteration % train_every == 0:
-                    if learning_start_time is None:
-                        learning_start_time, learning_start_step = time.time(), global_step
-                    burst_start = time.time()
-                    beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
-                    for _ in range(args.gradient_steps):
-                        batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                        critic_weights = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
-                        if args.replay == "lfiw":  # variant (Fig. 4(a)): LfIW's weights for the critic instead
-                            critic_weights, lfiw_loss = lfiw.step(ratio_net, ratio_optimizer, batch,
-                                                                  fast_rb.sample(args.batch_size), args.lfiw_temperature)
-                        delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
-                                                                   args.gamma, args.td_reward, args.policy_noise,
-                                                                   args.noise_clip)
-                        # L_k = sum over twins of E[w * err_k^2]
-                        component_losses = (critic_weights * squared).mean(2).sum(1)
-                        qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                        q_optimizer.zero_grad()
-                        qf_loss.backward()
-                        q_optimizer.step()
-                        critic_updates += 1
+                    stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss.detach(),
+                             "charts/q_estimate": q_values.mean()}
+                    stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
+                    if rb.prioritized:
+                        stats["charts/is_weight_mean"] = batch.weights.mean()
+                    if args.replay == "lfiw":
+                        stats.update({"losses/lfiw_loss": lfiw_loss,
+                                      "charts/lfiw_weight_max": critic_weights.max()})
+                    row = torch.stack(list(stats.values()))
+                    window_stats = row if window_stats is None else window_stats.add_(row)
 
-                        # delayed policy update: the actor and all targets every `policy_frequency` critic
-                        # updates; the actor's loss is importance-weighted too (Algorithm 1, line 8), LfIW's is not
-                        # (its authors' code forbids it; batch.weights are all 1 there)
-                        if critic_updates % args.policy_frequency == 0:
-                            qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                            q1_pi = qf1.q(batch.obs, actor(batch.obs))
-                            actor_loss = -(batch.weights * q1_pi).mean()
-                            actor_optimizer.zero_grad()
-                            actor_loss.backward()
-                            actor_optimizer.step()
-                            qf1.requires_grad_(True)
-                            with torch.no_grad():
-                                soft_update(target_params, online_params, args.tau)
+                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                    xi_values = loss_weights.end_window()
+                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                    window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
+                    checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
+                    for name, value in window_means.items():
+                        writer.add_scalar(name, value, global_step)
+                    for c, value in zip(components, xi_values):
+                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                    writer.add_scalar("charts/beta", beta, global_step)
+                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                    writer.add_scalar("charts/SPS", sps, global_step)
+                    # the same for gradient steps alone (sampling and priority updates included); the
+                    # read-back of the window's losses above has waited for the device
+                    gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
+                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
+                    window_stats = None
+            if updates and device.type == "cuda":  # the burst's kernels done before its time is read (once a burst)
+                torch.cuda.synchronize(device)
+            train_seconds += time.time() - burst_start if updates else 0.0
 
-                        with torch.no_grad():
-                            # Algorithm 1, line 9: new priorities of the sampled transitions
-                            if rb.prioritized:
-                                sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority)
-                                rb.update_priorities(batch.indices, sigma)
-                            # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                            loss_weights.add(component_losses)
-
-                            stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss.detach(),
-                                     "charts/q_estimate": q_values.mean()}
-                            stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
-                            if rb.prioritized:
-                                stats["charts/is_weight_mean"] = batch.weights.mean()
-                            if args.replay == "lfiw":
-                                stats.update({"losses/lfiw_loss": lfiw_loss,
-                                              "charts/lfiw_weight_max": critic_weights.max()})
-                            row = torch.stack(list(stats.values()))
-                            window_stats = row if window_stats is None else window_stats.add_(row)
-
-                        if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                            xi_values = loss_weights.end_window()
-                            xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                            window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                            checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                            for name, value in window_means.items():
-                                writer.add_scalar(name, value, global_step)
-                            for c, value in zip(components, xi_values):
-                                writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                            writer.add_scalar("charts/beta", beta, global_step)
-                            sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                            writer.add_scalar("charts/SPS", sps, global_step)
-                            # the same for gradient steps alone (sampling and priority updates included); the
-                            # read-back of the window's losses above has waited for the device
-                            gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
-                            writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                            window_stats = None
-                    if device.type == "cuda":  # the burst's kernels done before its time is read (once a burst)
-                        torch.cuda.synchronize(device)
-                    train_seconds += time.time() - burst_start
-
-                if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
-                    evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
-                                          args.gamma)
-                    log_evaluation(writer, evaluation, global_step, eval_lines)
-                    next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
-                progress.update(args.num_envs)
-                if args.checkpoint_frequency and global_step % args.checkpoint_frequency < args.num_envs:
-                    save_checkpoint(iteration)
-                if stop.received:
-                    break
-            progress.close()
-            if stop.received:
-                if checkpointing:
-                    save_checkpoint(iteration)
-                raise SystemExit(stop.exit_code)
-
-            if args.eval_episodes > 0 and last_eval_step != global_step:
+            if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                 evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
-                                      args.gamma)  # the final policy
+                                      args.gamma)
                 log_evaluation(writer, evaluation, global_step, eval_lines)
-                last_eval_step = global_step
-            if checkpointing:
-                save_checkpoint(iteration)
-                print(f"checkpoint saved to {checkpoint_path}", file=sys.stderr)
-        except (Exception, KeyboardInterrupt) as e:  # the state at the error, for a look, in a file of its own:
-            # the last good checkpoint stays, for --resume and run.py's retries
-            error_saved = checkpointing and checkpoint.save_at_error(
-                lambda: save_checkpoint(iteration - 1, checkpoint.error_path(checkpoint_path)), "maper_td3.py")
-            where = checkpoint.where_stopped("maper_td3.py", global_step, checkpoint_path if checkpointing else None, error_saved)
-            if isinstance(e, checkpoint.Diverged):  # the run has diverged: one line, no traceback
-                raise SystemExit(f"{where}: {e}") from None
-            print(f"{where}: {type(e).__name__}: {e}", file=sys.stderr)
-            raise
-        finally:
-            writer.close()
-            envs.close()
-            eval_env.close()
-            if stop.received:
-                print(f"maper_td3.py: stopped by {stop.received} at step {global_step}"
-                      + (f"; resume with --resume {checkpoint_path}" if checkpointing else " (no checkpoint: "
-                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)
+                next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
+            progress.update(args.num_envs)
+            run.save_if_due(iteration)
+            if run.stop:
+                break
+        progress.close()
+        if args.eval_episodes > 0 and last_eval_step != global_step and not run.stop:
+            evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
+                                  args.gamma)  # the final policy
+            log_evaluation(writer, evaluation, global_step, eval_lines)
+            last_eval_step = global_step
     print(f"done: {global_step} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)

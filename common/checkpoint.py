@@ -18,12 +18,14 @@ plain value), computed when it is written and verified when it is loaded (`load`
 damaged on disk or in a copy is refused with one line naming it instead of being resumed from.
 """
 
+import dataclasses
 import hashlib
 import math
 import os
 import random
 import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -347,3 +349,115 @@ def where_stopped(script: str, step: int, path, error_saved: bool = True) -> str
     good = f"the last good checkpoint in {path}" if os.path.exists(path) else "no good checkpoint before it"
     at_error = f"the state at the error in {error_path(path)}" if error_saved else "the state at the error not saved"
     return f"{where}; {at_error}, {good}"
+
+
+# ---- a run's lifecycle: what every script does around its training loop, so that the loop holds only the algorithm
+
+
+def resolve_run(args, script: str) -> tuple:
+    """The run `args` asks for, before anything runs: (the checkpoint to resume from, or None; the run name; the
+    checkpoint's path, runs/{run}/{exp_name}.pt; whether this run writes checkpoints). A --resume that is not this
+    run's (another script, other algorithm flags, another --run-name) stops here with one line and exit code 1."""
+    resumed = None
+    if args.resume:
+        try:
+            resumed = load(args.resume, script, dataclasses.asdict(args))
+        except CheckpointError as e:
+            raise SystemExit(f"{script}: error: {e}") from None
+        if args.run_name not in (None, resumed["run_name"]):
+            raise SystemExit(f"{script}: error: --resume {args.resume} continues run {resumed['run_name']!r}, "
+                             f"not --run-name {args.run_name!r}")
+    run_name = resumed["run_name"] if resumed else (
+        args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    return resumed, run_name, f"runs/{run_name}/{args.exp_name}.pt", args.save_model or args.checkpoint_frequency > 0
+
+
+def restore(resumed: dict, script: str, path: str, modules: dict, loss_weights, device, buffers: dict) -> tuple:
+    """Load the checkpoint `resumed` (read from `path` by resolve_run) into the run: its networks and optimizers
+    (`modules`, by their names in the checkpoint), its loss weights' window and the replay `buffers` ({name in the
+    checkpoint: (buffer, what to call it)}; one saved without --save-buffer is left empty). Hands back its xi and
+    its update window's sums, on `device`. A checkpoint that does not fit stops here with one line. Each script
+    restores its own counters and random states."""
+    try:
+        for name, module in modules.items():
+            load_into(module, resumed[name], name)
+        loss_weights.load_state_dict(resumed["loss_weights"], device)
+        for name, (buffer, what) in buffers.items():
+            if resumed[name] is not None:
+                load_into(buffer, resumed[name], what)
+    except CheckpointError as e:
+        raise SystemExit(f"{script}: error: --resume {path}: {e}") from None
+    return resumed["xi"].to(device), to_device(resumed["window_stats"], device)
+
+
+class Lifecycle:
+    """The `with` around a training loop: everything but the algorithm.
+
+    While inside: a stop signal (StopSignals) only sets `stop`; the loop ends its iteration and breaks. At the end
+    of each iteration the loop calls `save_if_due(iteration)`: a checkpoint every `frequency` env steps (one
+    iteration is `steps_per_iteration` env steps), and the iteration noted as the last one finished. On leaving:
+      - normally: the final checkpoint (when `checkpointing`);
+      - after a stop signal: the checkpoint (when `checkpointing`), then exit with 128 + the signal's number;
+      - on an error: the state at the error in {script}.error.pt (the last good checkpoint is kept, for --resume
+        and run.py's retries), and one line saying where the run stopped; a diverged run (Diverged) ends with that
+        line and exit code 1, no traceback; any other error is raised on;
+    and in every case the callables in `close` (the log writer, the envs) are called.
+    `save(iteration, path)` is the script's own: it writes everything its loop needs to go on after `iteration`."""
+
+    def __init__(self, script: str, save, path: str, checkpointing: bool, frequency: int, start: int, end: int,
+                 steps_per_iteration: int = 1, close=()):
+        self.script, self._save, self.path, self.checkpointing = script, save, path, checkpointing
+        self.frequency, self.done, self.end, self.steps = frequency, start, end, steps_per_iteration
+        self._close, self._signals = close, StopSignals()
+
+    @property
+    def stop(self):
+        """The name of the stop signal received (SIGTERM, ...), or None."""
+        return self._signals.received
+
+    def save_if_due(self, iteration: int) -> None:
+        """Iteration `iteration` is finished: its checkpoint, when one is due."""
+        self.done = iteration
+        if self.frequency and iteration * self.steps % self.frequency < self.steps:
+            self._save(iteration, self.path)
+
+    def __enter__(self):
+        self._signals.__enter__()
+        return self
+
+    def _finish(self) -> None:
+        if self.checkpointing:
+            self._save(self.done, self.path)
+            if self.stop is None:
+                print(f"checkpoint saved to {self.path}", file=sys.stderr)
+        if self.stop is not None:
+            raise SystemExit(self._signals.exit_code)
+
+    def __exit__(self, kind, error, traceback):
+        try:
+            in_final_save = False
+            if error is None:
+                try:
+                    self._finish()
+                except (Exception, KeyboardInterrupt) as e:  # the final save itself failed (a diverged network)
+                    error, in_final_save = e, True
+            if not isinstance(error, (Exception, KeyboardInterrupt)):  # None, or SystemExit: nothing to add
+                return False
+            error_saved = self.checkpointing and save_at_error(
+                lambda: self._save(self.done, error_path(self.path)), self.script)
+            step = (self.done + (self.done < self.end)) * self.steps  # the step it was on
+            where = where_stopped(self.script, step, self.path if self.checkpointing else None, error_saved)
+            if isinstance(error, Diverged):  # the run has diverged: one line, no traceback
+                raise SystemExit(f"{where}: {error}") from None
+            print(f"{where}: {type(error).__name__}: {error}", file=sys.stderr)
+            if in_final_save:
+                raise error
+            return False  # the loop's error goes on up
+        finally:
+            for close in self._close:
+                close()
+            self._signals.__exit__(None, None, None)
+            if self.stop is not None:
+                print(f"{self.script}: stopped by {self.stop} at step {self.done * self.steps}"
+                      + (f"; resume with --resume {self.path}" if self.checkpointing else " (no checkpoint: "
+                         "--checkpoint-frequency N or --save-model write one)"), file=sys.stderr)

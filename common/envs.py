@@ -1,5 +1,6 @@
 """The paper's env variants, as gymnasium ids any continuous-control script accepts (importing `common`
-registers them), and the noisy-env wrapper behind `--env-noise-std`.
+registers them), the noisy-env wrapper behind `--env-noise-std`, and the env plumbing SAC and TD3 share: the
+start-up check of an env id and the true next observations of a vector env's step.
 
 - `SparsePendulum-v1` (Appendix A.3): Pendulum-v1 whose reward is +1 on every step once the rod has
   been upright for more than 100 consecutive steps, else 0. "Upright" is our definition (the paper
@@ -72,6 +73,43 @@ class NoisyTransitions(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._noisy(obs), float(reward + self.np_random.normal(0.0, self.std)), terminated, truncated, info
+
+
+def check_continuous_env(env_id: str, script: str) -> None:
+    """Refuse, before anything runs, with one line and exit code 1: an Atari id, an unknown id, or an env without
+    continuous (Box) actions and flat vector observations."""
+    def fail(message):
+        raise SystemExit(f"{script}: error: {message}")
+
+    if env_id.startswith("ALE/") or "NoFrameskip" in env_id:
+        fail(f"{env_id} is an Atari game (image observations, discrete actions); {script} needs continuous "
+             "actions. Atari games are for maper_rainbow.py")
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as e:
+        fail(f"unknown env id {env_id!r} ({e}). {script} takes continuous-control ids such as "
+             "HumanoidBulletEnv-v0, HopperBulletEnv-v0, Hopper-v5 or Pendulum-v1")
+    env = gym.make(env_id)
+    obs_space, act_space = env.observation_space, env.action_space
+    env.close()
+    if not isinstance(act_space, gym.spaces.Box):
+        fail(f"{env_id} has a {act_space} action space; {script} needs continuous (Box) actions, "
+             "e.g. Pendulum-v1, HopperBulletEnv-v0 or Hopper-v5")
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        fail(f"{env_id} has observations {obs_space}; {script} needs a flat vector (Box of rank 1). "
+             "Use maper_rainbow.py for Atari images")
+
+
+def real_next_obs(next_obs: np.ndarray, infos: dict) -> np.ndarray:
+    """s_{t+1} of every env of a vector env with AutoresetMode.SAME_STEP: an env whose episode just ended
+    (terminated or truncated) returns its reset observation; the true last observation is in infos["final_obs"],
+    and a truncated step must bootstrap from it."""
+    if "_final_obs" not in infos:
+        return next_obs
+    done = infos["_final_obs"]
+    real = next_obs.copy()
+    real[done] = np.stack(infos["final_obs"][done])
+    return real
 
 
 for _id, _entry, _steps in (("SparsePendulum-v1", "common.envs:SparsePendulum", 200),

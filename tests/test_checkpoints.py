@@ -432,3 +432,53 @@ def test_an_error_state_that_cannot_be_saved_does_not_hide_the_first_error(capsy
     assert "maper_sac.py: the state at the error could not be saved (RuntimeError: CUDA error" in capsys.readouterr().err
     line = common.checkpoint.where_stopped("maper_sac.py", 7, "runs/r/maper_sac.pt", error_saved=False)
     assert line.startswith("maper_sac.py: stopped at step 7; the state at the error not saved, ")
+
+
+def test_the_lifecycle_saves_when_due_at_an_error_and_at_the_end_and_always_closes(tmp_path, capsys):
+    """common.checkpoint.Lifecycle by hand: two env steps an iteration, a checkpoint every 4 steps; an error in
+    iteration 4 saves the state after iteration 3 to the error file and names step 8; a final save that finds the
+    network diverged ends in one line; a stop signal saves and exits 128 + its number; the logs are closed each time."""
+    saves, closed = [], []
+
+    def save(iteration, path):
+        saves.append((iteration, os.path.basename(path)))
+
+    def lifecycle(**kw):
+        return common.checkpoint.Lifecycle("s.py", save, str(tmp_path / "s.pt"), True, 4, 0, 5, 2,
+                                           close=(lambda: closed.append(1),), **kw)
+
+    with pytest.raises(RuntimeError, match="boom"), lifecycle() as run:
+        for iteration in range(1, 6):
+            if iteration == 4:
+                raise RuntimeError("boom")
+            run.save_if_due(iteration)
+    assert saves == [(2, "s.pt"), (3, "s.error.pt")] and closed == [1]  # steps 4 and 8 due; 6 not
+    assert "s.py: stopped at step 8; the state at the error in " in capsys.readouterr().err
+
+    saves.clear()
+
+    def diverged(iteration, path):
+        saves.append((iteration, os.path.basename(path)))
+        if path.endswith("s.pt"):
+            raise common.checkpoint.Diverged("the parameters of actor became NaN")
+
+    run = common.checkpoint.Lifecycle("s.py", diverged, str(tmp_path / "s.pt"), True, 0, 0, 5, 2)
+    with pytest.raises(SystemExit) as stopped, run:
+        for iteration in range(1, 6):
+            run.save_if_due(iteration)
+    assert saves == [(5, "s.pt"), (5, "s.error.pt")]  # no periodic save (frequency 0); the final one refused
+    assert str(stopped.value.code).startswith("s.py: stopped at step 10; the state at the error in ")
+    assert str(stopped.value.code).endswith(": the parameters of actor became NaN")
+
+    saves.clear()
+    with pytest.raises(SystemExit) as stopped, lifecycle() as run:
+        for iteration in range(1, 6):
+            if iteration == 3:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)
+            run.save_if_due(iteration)
+            if run.stop:
+                break
+    assert stopped.value.code == 128 + signal.SIGTERM and saves == [(2, "s.pt"), (3, "s.pt")] and closed == [1, 1]
+    assert "s.py: stopped by SIGTERM at step 6; resume with --resume " in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) != run._signals._handle  # the handlers given back
