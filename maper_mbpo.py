@@ -768,79 +768,80 @@ if __name__ == "__main__":
             else:
                 obs = next_obs
 
-            if learning:
-                t0 = time.time()
-                beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
-                for _ in range(args.updates_per_step):
-                    batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
-                    w = batch.weights
-                    delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
-                                                               args.gamma, args.td_reward)
-                    component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
-                    qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                    q_optimizer.zero_grad()
-                    qf_loss.backward()
-                    q_optimizer.step()
-                    epoch_updates += 1
+            # Algorithm 1, lines 6-10: once learning has started, --updates-per-step SAC updates every env step
+            updates = args.updates_per_step if learning else 0
+            t0 = time.time()
+            beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
+            for _ in range(updates):
+                batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
+                w = batch.weights
+                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
+                                                           args.gamma, args.td_reward)
+                component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
+                qf_loss = (xi * component_losses).sum()  # Eq. (5)
+                q_optimizer.zero_grad()
+                qf_loss.backward()
+                q_optimizer.step()
+                epoch_updates += 1
 
-                    # actor and temperature, importance-weighted too (Algorithm 1, line 8)
-                    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                    qf2.requires_grad_(False)
-                    pi, log_pi = actor.get_action(batch.obs)
-                    q1_pi, _, _ = qf1(batch.obs, pi)
-                    q2_pi, _, _ = qf2(batch.obs, pi)
-                    actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
-                    actor_optimizer.zero_grad()
-                    actor_loss.backward()
-                    actor_optimizer.step()
-                    qf1.requires_grad_(True)
-                    qf2.requires_grad_(True)
-                    if args.autotune:
-                        alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
-                        alpha_optimizer.zero_grad()
-                        alpha_loss.backward()
-                        alpha_optimizer.step()
-                        alpha = log_alpha.exp().detach()
-                    else:
-                        alpha_loss = torch.zeros((), device=device)
+                # actor and temperature, importance-weighted too (Algorithm 1, line 8)
+                qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+                qf2.requires_grad_(False)
+                pi, log_pi = actor.get_action(batch.obs)
+                q1_pi, _, _ = qf1(batch.obs, pi)
+                q2_pi, _, _ = qf2(batch.obs, pi)
+                actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
+                actor_optimizer.zero_grad()
+                actor_loss.backward()
+                actor_optimizer.step()
+                qf1.requires_grad_(True)
+                qf2.requires_grad_(True)
+                if args.autotune:
+                    alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
+                    alpha_optimizer.zero_grad()
+                    alpha_loss.backward()
+                    alpha_optimizer.step()
+                    alpha = log_alpha.exp().detach()
+                else:
+                    alpha_loss = torch.zeros((), device=device)
 
-                    with torch.no_grad():
-                        soft_update(target_params, online_params, args.tau)
-                        # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
-                        if args.replay != "uniform":
-                            sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
-                            if n_real:
-                                rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
-                            if n_model:
-                                pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
-                        # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                        loss_weights.add(component_losses)
+                with torch.no_grad():
+                    soft_update(target_params, online_params, args.tau)
+                    # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
+                    if args.replay != "uniform":
+                        sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
+                        if n_real:
+                            rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
+                        if n_model:
+                            pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
+                    # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
+                    loss_weights.add(component_losses)
 
-                        stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss,
-                                 "losses/alpha_loss": alpha_loss, "losses/alpha": log_alpha.exp(),
-                                 "charts/q_estimate": q_values.mean()}
-                        stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
-                        if args.replay != "uniform":
-                            stats["charts/is_weight_mean"] = w.mean()
-                        row = torch.stack(list(stats.values()))
-                        window_stats = row if window_stats is None else window_stats.add_(row)
+                    stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss,
+                             "losses/alpha_loss": alpha_loss, "losses/alpha": log_alpha.exp(),
+                             "charts/q_estimate": q_values.mean()}
+                    stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
+                    if args.replay != "uniform":
+                        stats["charts/is_weight_mean"] = w.mean()
+                    row = torch.stack(list(stats.values()))
+                    window_stats = row if window_stats is None else window_stats.add_(row)
 
-                    if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
-                        xi_values = loss_weights.end_window()
-                        xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                        window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                        checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                        for name, value in window_means.items():
-                            writer.add_scalar(name, value, global_step)
-                        for c, value in zip(components, xi_values):
-                            writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                        writer.add_scalar("charts/beta", beta, global_step)
-                        sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                        writer.add_scalar("charts/SPS", sps, global_step)
-                        window_stats = None
-                if device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
-                    torch.cuda.synchronize(device)
-                seconds["sac_updates"] += time.time() - t0
+                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                    xi_values = loss_weights.end_window()
+                    xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
+                    window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
+                    checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
+                    for name, value in window_means.items():
+                        writer.add_scalar(name, value, global_step)
+                    for c, value in zip(components, xi_values):
+                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
+                    writer.add_scalar("charts/beta", beta, global_step)
+                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
+                    writer.add_scalar("charts/SPS", sps, global_step)
+                    window_stats = None
+            if updates and device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
+                torch.cuda.synchronize(device)
+            seconds["sac_updates"] += time.time() - t0 if updates else 0.0
 
             if global_step % args.steps_per_epoch == 0 or global_step == args.total_timesteps:
                 for name, value in seconds.items():  # wall-clock of this epoch's parts
