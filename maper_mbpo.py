@@ -2,6 +2,8 @@
 # its replay pools with Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022.
 # Equation numbers refer to the MaPER paper; Table B.2 gives the defaults; the decisions it leaves
 # open are in docs/decisions.md. Run: python maper_mbpo.py --env-id Hopper-v5
+# Read top to bottom: flags, the dynamics ensemble and its rollouts, SAC with MaCN and MaPER's pieces, then the
+# training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
 import copy
 import os
 import random

@@ -1,6 +1,8 @@
 # TD3 with a Model-augmented Critic Network (MaCN) and Model-augmented Prioritized Experience Replay
 # (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; the decisions it leaves open are
 # in docs/decisions.md. Run: python maper_td3.py --env-id HumanoidBulletEnv-v0
+# Read top to bottom: flags, start-up checks, envs, the networks (MaCN, the actor), the errors and priorities, then the
+# training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
 import os
 import random
 import sys
