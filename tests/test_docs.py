@@ -169,8 +169,8 @@ def test_every_documented_command_names_a_script_and_flags_that_exist():
 TRACKED = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
 # what a run or a sweep writes (never committed), and a doc's placeholders
 GENERATED = re.compile(r"(^|/)(runs|logs|videos|locks|set-aside|slurm|wandb)/|[{}*<>]|\bDIR\b|\.venv")
-OTHER_REPOS = ("MAPER/",)  # files of other projects' repositories the docs cite with the repository named (the
-# paper's code, h-yamani/RD-PER-baselines)
+OTHER_REPOS = ("MAPER/", "jannerm/mbpo/")  # files of other projects' repositories the docs cite with the repository
+# named (the paper's code, h-yamani/RD-PER-baselines, MBPO's code)
 CITED = re.compile(r"`([\w./-]+\.(?:py|md|sh|json|csv|png|txt))`")
 
 
