@@ -1,9 +1,7 @@
 import os
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # `import common`, `import maper_sac` from the repo root
+ROOT = Path(__file__).resolve().parents[1]  # on the import path, with benchmarks/, by pytest.ini
 
 # Under pytest-xdist (`-n auto`, the README's command) the workers share the machine's cores: each gets its
 # share of torch threads, as do the scripts it starts (they inherit the variable; benchmarks/run.py sets its

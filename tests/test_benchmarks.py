@@ -18,9 +18,7 @@ import pytest
 from conftest import ROOT
 from helpers import run_script
 
-sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT / "benchmarks" / "diagnostics"))  # the one-off questions' scripts
-import aggregate  # noqa: E402
+import aggregate  # benchmarks/ (and its diagnostics/) are on the path: pytest.ini
 
 # two envs, two modes, two seeds; min-max bounds per env: A (0, 10), B (5, 10)
 SCORES = {("A", "x"): {1: 0.0, 2: 10.0}, ("B", "x"): {1: 5.0, 2: 5.0},

@@ -141,8 +141,7 @@ def command_problems(doc, command: str) -> list:
         target = tokens[tokens.index("--script") + 1]
         if not (ROOT / target).is_file():
             return problems + [f"{doc.name}: `{command}`: no script {target}"]
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        import run
+        import run  # benchmarks/run.py (pytest.ini)
 
         extra = [t.partition("=")[2] for t in tokens if t.startswith("--extra=")]
         extra += [tokens[i + 1] for i, t in enumerate(tokens[:-1]) if t == "--extra"]

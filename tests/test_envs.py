@@ -6,7 +6,6 @@ import pytest
 
 import common.envs
 from helpers import run_script
-from conftest import ROOT  # noqa: F401  (puts the repo on the path)
 
 
 def pendulum_rewards(start_angle: float, torques) -> list:

@@ -4,14 +4,12 @@
 import json
 import re
 import subprocess
-import sys
 
 import pytest
 
 from conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import aggregate  # noqa: E402
+import aggregate  # benchmarks/ is on the path: pytest.ini
 
 SB3_PYTHON = ROOT.parent / "venv-sb3" / "bin" / "python"
 pytestmark = pytest.mark.skipif(not SB3_PYTHON.exists(), reason="no Stable-Baselines3 environment at ../venv-sb3")

@@ -16,8 +16,7 @@ import torch
 from conftest import ROOT
 from helpers import run_script
 
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import run  # noqa: E402
+import run  # benchmarks/run.py (benchmarks/ is on the path: pytest.ini)
 
 # SAC on Pendulum, small: learning from step 200, 5 gradient steps every 50 env steps
 FLAGS = ("--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-frequency 50 --gradient-steps 5 "
