@@ -562,3 +562,43 @@ def test_the_priority_spread_reads_a_runs_checkpoint_and_skips_uniform_replay(tm
     assert bad.returncode != 0 and bad.stdout == ""
     assert bad.stderr.strip().splitlines() == [f"priority_spread.py: {ROOT / 'README.md'} is not a checkpoint of "
                                                "maper_sac.py or maper_td3.py (UnpicklingError)"]
+
+
+def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_whether_the_criterion_holds(tmp_path):
+    import mbpo_hopper
+
+    def record(folder, script, mode, seed, values, returncode=0, env_id="Hopper-v5"):
+        (tmp_path / folder / "records").mkdir(parents=True, exist_ok=True)
+        curve = [[step, value] for step, value in zip(range(10_000, 70_000, 10_000), values)]
+        run = dict(env_id=env_id, mode=mode, seed=seed, returncode=returncode, curve=curve, wall_s=600.0,
+                   command=f"python /somewhere/{script} --seed {seed}")
+        (tmp_path / folder / "records" / f"{env_id}__{mode}__{seed}.json").write_text(json.dumps(run))
+
+    record("mbpo", "maper_mbpo.py", "uniform", 1, [100, 400, 800, 1200, 1000, 2400])
+    record("mbpo", "maper_mbpo.py", "uniform", 2, [100, 600, 600, 800, 2000, 3000])
+    record("mbpo", "maper_mbpo.py", "uniform", 3, [0, 0, 0, 0, 0, 0], returncode=143)  # not finished: not counted
+    record("mbpo", "maper_mbpo.py", "maper", 1, [100, 200, 300, 400, 500, 600])
+    record("sac", "maper_sac.py", "uniform", 1, [50, 300, 400, 500, 600, 700])
+    record("sac", "maper_sac.py", "uniform", 2, [50, 300, 400, 500, 600, 700], env_id="Pendulum-v1")  # another env
+    runs = mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac")
+    assert {label: sorted(seeds) for label, seeds in runs.items()} == {"MBPO": [1, 2], "MBPO + MaPER": [1], "SAC": [1]}
+    text = mbpo_hopper.report(runs, tmp_path / "report.md")
+    rows = {tuple(c.strip() for c in line.split("|")[1:3]): [c.strip() for c in line.split("|")[3:9]]
+            for line in text.splitlines() if line.startswith("| M") or line.startswith("| S")}
+    # 20k-60k, then the mean of all six evaluations; the mean ± std (ddof 0) over seeds 1 and 2 by hand
+    assert rows[("MBPO", "1")] == ["400", "800", "1,200", "1,000", "2,400", "983"]
+    assert rows[("MBPO, mean ± std", "")] == ["500 ± 100", "700 ± 100", "1,000 ± 200", "1,500 ± 500", "2,700 ± 300",
+                                             "1,083 ± 100"]
+    assert rows[("SAC", "1")][:5] == ["300", "400", "500", "600", "700"]
+    # 50k: 1,500 in the band 1,000-2,500, above SAC's 600; 60k: 2,700 at the published 2,700, above SAC's 700
+    assert "criterion at 50k: MBPO's mean 1,500 (2 seeds) is at or above the published band" in text
+    assert "and above our SAC's 600" in text
+    assert "criterion at 60k: MBPO's mean 2,700 (2 seeds) is at or above the published 2,700" in text
+    assert (tmp_path / "curves.png").exists()
+    record("mbpo", "maper_mbpo.py", "uniform", 3, [0, 0, 0, 0, 900, 1000])  # now finished, and low
+    text = mbpo_hopper.report(mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac"), tmp_path / "report.md")
+    assert "criterion at 50k: MBPO's mean 1,300 (3 seeds) is at or above" in text
+    assert "criterion at 60k: MBPO's mean 2,133 (3 seeds) is BELOW the published 2,700" in text
+    record("sac", "maper_mbpo.py", "uniform", 1, [0] * 6)  # the same run in two folders: refused
+    with pytest.raises(SystemExit, match="MBPO seed 1 has two records"):
+        mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac")
