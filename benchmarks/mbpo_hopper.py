@@ -9,8 +9,9 @@ its 95% interval over seeds (rliable's bootstrap) and the published points marke
       --out benchmarks/results/mbpo_hopper60k/report.md
 
 Writes --out (markdown, also printed) and curves.png beside it. The published curve is MBPO's official one on
-Hopper-v2, read off the plot (../shared/ANCHORS.md: ~500 at 20k, 700 at 30k, 1,000 at 40k, 1,800 at 50k, 2,700 at
-60k; its band at 50k about 1,000-2,500). The criterion (issue 42): plain MBPO's mean over seeds at 50k within that
+Hopper-v2 (the official TensorFlow code's mean curve as plotted in Xingyu-Lin/mbpo_pytorch, results/hopper.png),
+read off the plot to about ± 200: ~500 at 20k, 700 at 30k, 1,000 at 40k, 1,800 at 50k, 2,700 at
+60k; its band at 50k about 1,000-2,500. The criterion (issue 42): plain MBPO's mean over seeds at 50k within that
 band or above it, at 60k at the published point's level or above (no band was read off there), and above our
 SAC's mean at both steps.
 """
@@ -24,7 +25,7 @@ from aggregate import curve_interval
 
 PUBLISHED = {20_000: 500, 30_000: 700, 40_000: 1_000, 50_000: 1_800, 60_000: 2_700}  # MBPO, Hopper-v2, read off
 BAND_50K = (1_000, 2_500)  # the published band at 50k, read off the same plot
-READ_OFF = 200  # the reading's own error (ANCHORS.md: "± ~200")
+READ_OFF = 200  # the reading's own error, about ± 200
 MODES = {("maper_mbpo.py", "uniform"): "MBPO", ("maper_mbpo.py", "maper"): "MBPO + MaPER",
          ("maper_sac.py", "uniform"): "SAC"}
 
