@@ -20,8 +20,8 @@ import argparse
 import json
 from pathlib import Path
 
+import cells
 import numpy as np
-from aggregate import curve_interval
 
 PUBLISHED = {20_000: 500, 30_000: 700, 40_000: 1_000, 50_000: 1_800, 60_000: 2_700}  # MBPO, Hopper-v2, read off
 BAND_50K = (1_000, 2_500)  # the published band at 50k, read off the same plot
@@ -69,27 +69,15 @@ def verdict(runs: dict) -> list:
 
 
 def figure(runs: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for label, seeds in runs.items():
-        curves = [r["curve"] for r in seeds.values()]
-        length = min(len(c) for c in curves)
-        steps = np.array([s for s, _ in curves[0][:length]])
-        mean, low, high = curve_interval(np.array([[v for _, v in c[:length]] for c in curves]))
-        ax.plot(steps, mean, label=f"{label} ({len(curves)} seed{'s' * (len(curves) != 1)})")
-        ax.fill_between(steps, low, high, alpha=0.2)
+    """cells.py's curves (each mode's mean and 95% interval over seeds), the published points marked on them."""
+    fig = cells.figure([("Hopper-v5", {label: {seed: r["curve"] for seed, r in seeds.items()}
+                                       for label, seeds in runs.items()})])
+    ax = fig.axes[0]
     ax.plot(list(PUBLISHED), list(PUBLISHED.values()), "k*", markersize=9, label="MBPO, published (Hopper-v2)")
     ax.errorbar([50_000], [PUBLISHED[50_000]], yerr=[[PUBLISHED[50_000] - BAND_50K[0]], [BAND_50K[1] - PUBLISHED[50_000]]],
                 fmt="none", ecolor="k", capsize=4)
-    ax.set(title="Hopper-v5", xlabel="environment steps", ylabel="evaluation return (10 episodes)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    cells.save(fig, path)
 
 
 def report(runs: dict, out: Path) -> str:
@@ -98,7 +86,7 @@ def report(runs: dict, out: Path) -> str:
              "run, min | per 1,000 steps, min | resumed from |", "|---" * (len(steps) + 6) + "|"]
     for label, seeds in runs.items():
         table = {seed: [at(r["curve"], s) for s in steps] for seed, r in sorted(seeds.items())}
-        means = {seed: float(np.mean([v for _, v in r["curve"]])) for seed, r in seeds.items()}
+        _, means = cells.scores({seed: r["curve"] for seed, r in seeds.items()})  # each run's mean evaluation
         for seed, r in sorted(seeds.items()):
             wall = r.get("run_wall_s") or r.get("wall_s")  # run_wall_s: the whole run, over its attempts
             total = int(r["curve"][-1][0])
