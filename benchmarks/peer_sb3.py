@@ -36,9 +36,9 @@ What SB3 does not match, and is left as SB3 does it (the point is a peer, not a 
   - TD3's warm-up: SB3 adds its exploration noise N(0, 0.1) to the 10,000 uniformly random warm-up actions too
     (OffPolicyAlgorithm._sample_action adds the noise after either branch, then clips to [-1, 1]), ours adds
     it to the policy's actions only, so SB3's first episodes differ from ours and its warm-up actions sit a
-    little more at the bounds; SAC has no action noise, so its warm-up is the same on both sides. Removing it
-    here would mean switching SB3's noise on between rollouts of 64 steps (10,000 is no multiple of 64), so it
-    is left as SB3 does it
+    little more at the bounds; SAC has no action noise, so its warm-up is the same on both sides. It is left as
+    SB3 does it in mode `sb3`; `--warmup-noise off` removes it (SB3's TD3 with _sample_action passing no noise
+    before learning_starts), recorded as mode `sb3-quiet-warmup`
 Evaluation: ours exactly, 10 episodes of the deterministic policy every 10,000 env steps and at the end,
 episode i of every evaluation from reset(seed=seed + 10,000 + i) of a separate, plain env.
 """
@@ -85,6 +85,23 @@ def evaluate(model, env, episodes: int, seed: int) -> float:
     return float(np.mean(returns))
 
 
+def mode(args) -> str:
+    """The records' mode: `sb3`, or `sb3-quiet-warmup` for SB3's TD3 without noise on its warm-up actions."""
+    return "sb3" if args.warmup_noise == "on" else "sb3-quiet-warmup"
+
+
+def td3_with_quiet_warmup():
+    """SB3's TD3 with ours' warm-up: no exploration noise on the uniformly random actions before learning_starts."""
+    from stable_baselines3 import TD3
+
+    class TD3QuietWarmup(TD3):
+        def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
+            quiet = self.num_timesteps < learning_starts
+            return super()._sample_action(learning_starts, None if quiet else action_noise, n_envs)
+
+    return TD3QuietWarmup
+
+
 def run_one(args, seed: int, command: str, commit: str) -> dict:
     """Train SB3's agent for one seed with our evaluation, and return its record."""
     from stable_baselines3 import SAC, TD3
@@ -114,7 +131,8 @@ def run_one(args, seed: int, command: str, commit: str) -> dict:
     if args.algo == "td3":
         dims = env.action_space.shape[0]
         args_sb3["action_noise"] = NormalActionNoise(np.zeros(dims), 0.1 * np.ones(dims))
-    agent = (SAC if args.algo == "sac" else TD3)("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **args_sb3)
+    algorithm = SAC if args.algo == "sac" else TD3 if args.warmup_noise == "on" else td3_with_quiet_warmup()
+    agent = algorithm("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **args_sb3)
     callback = Evaluation()
     start = time.time()
     agent.learn(total_timesteps=args.total_timesteps, callback=callback)
@@ -123,7 +141,7 @@ def run_one(args, seed: int, command: str, commit: str) -> dict:
     end = time.time()
     learning = callback.learning_start
     sps = (args.total_timesteps - learning[1]) / (end - learning[0]) if learning else None
-    return dict(env_id=args.env_id, mode="sb3", seed=seed, command=command, commit=commit.removesuffix("+dirty"),
+    return dict(env_id=args.env_id, mode=mode(args), seed=seed, command=command, commit=commit.removesuffix("+dirty"),
                 dirty=commit.endswith("+dirty"), **environment(PACKAGES), start=stamp(start), end=stamp(end), returncode=0,
                 status="finished", failure=None, resumed_from=None, attempts=1, wall_s=end - start, sps=sps,
                 gps=sps, curve=callback.curve, train_returns=callback.train_returns, learning={},
@@ -140,9 +158,14 @@ def main():
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--learning-starts", type=int, default=10_000,
                         help="uniformly random steps before learning (our default; smaller only for tests)")
+    parser.add_argument("--warmup-noise", choices=["on", "off"], default="on",
+                        help="TD3: SB3's exploration noise on the random warm-up actions too (on, SB3's way) or not "
+                             "(off, ours; mode sb3-quiet-warmup)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (one run at a time)")
     parser.add_argument("--out", type=Path, required=True, help="the sweep's folder: records/ go there")
     args = parser.parse_args()
+    if args.warmup_noise == "off" and args.algo != "td3":
+        parser.error("--warmup-noise off is TD3's: SAC has no action noise, so its warm-up is ours already")
     try:
         import stable_baselines3
     except ImportError:
@@ -161,8 +184,9 @@ def main():
         command = shlex.join(["benchmarks/peer_sb3.py", "--algo", args.algo, "--env-id", args.env_id, "--seed", str(seed),
                               "--total-timesteps", str(args.total_timesteps), "--learning-starts",
                               str(args.learning_starts), "--eval-frequency",
-                              str(args.eval_frequency), "--eval-episodes", str(args.eval_episodes)])
-        path = records / f"{args.env_id.replace('/', '_')}__sb3__{seed}.json"
+                              str(args.eval_frequency), "--eval-episodes", str(args.eval_episodes)]
+                             + (["--warmup-noise", "off"] if args.warmup_noise == "off" else []))
+        path = records / f"{args.env_id.replace('/', '_')}__{mode(args)}__{seed}.json"
         if path.exists():
             old = json.loads(path.read_text())
             if old["command"] != command:

@@ -69,3 +69,31 @@ def test_our_sac_update_is_sb3s_in_float64_once_it_takes_sb3s_two_loss_forms():
     # our own losses, as maper_sac.py has them: the two forms are differences the check sees (1e-3 after 64 steps)
     gaps, out = step_check_gaps("--algo", "sac", "--bursts", "1", "--eval-episodes", "1", "--double")
     assert max(gaps[0]) > 1e-4 and gaps[0][-1] > 1e-5, out  # the last: log alpha
+
+
+QUIET_WARMUP = """
+import sys; sys.path.insert(0, "benchmarks")
+import gymnasium as gym, numpy as np, torch
+from stable_baselines3 import TD3
+from stable_baselines3.common.noise import NormalActionNoise
+import peer_sb3
+for name, algorithm in [("sb3", TD3), ("quiet", peer_sb3.td3_with_quiet_warmup())]:
+    model = algorithm("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=300, gradient_steps=0, seed=1, device="cpu",
+                      action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)))
+    model.learn(400)
+    actions, obs = model.replay_buffer.actions[:400, 0, 0], model.replay_buffer.observations[:400, 0]
+    with torch.no_grad():
+        policy = model.actor(torch.as_tensor(obs[300:])).numpy()[:, 0]
+    print(name, int(np.sum(np.abs(actions[:300]) == 1.0)), float(np.std(actions[300:] - policy)))
+"""
+
+
+def test_quiet_warmup_takes_the_noise_off_sb3s_random_actions_only():
+    result = subprocess.run([str(SB3_PYTHON), "-c", QUIET_WARMUP], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = {name: (int(clipped), float(std)) for name, clipped, std in (line.split() for line in result.stdout.split("\n")
+                                                                         if line)}
+    # SB3's way: uniform actions in [-1, 1] plus N(0, 0.1), clipped, so ~4% of 300 sit at a bound; ours: none
+    assert rows["sb3"][0] >= 3 and rows["quiet"][0] == 0, rows
+    # past learning_starts both add the noise to the (untrained, so fixed) policy's action: std ~0.1
+    assert all(0.07 < std < 0.13 for _, std in rows.values()), rows
