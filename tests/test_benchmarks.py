@@ -602,3 +602,25 @@ def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_
     record("sac", "maper_mbpo.py", "uniform", 1, [0] * 6)  # the same run in two folders: refused
     with pytest.raises(SystemExit, match="MBPO seed 1 has two records"):
         mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac")
+
+
+def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split(tmp_path):
+    import late_lows
+
+    for folder, mode, seed, curve in [("a", "sb3", 1, [[80, 10.0], [90, 900.0], [100, 950.0]]),
+                                      ("a", "sb3", 2, [[80, 900.0], [90, 900.0], [100, 900.0]]),
+                                      ("b", "uniform", 1, [[80, 900.0], [90, 700.0], [100, 100.0]]),
+                                      ("b", "uniform", 2, [[80, 900.0], [90, 500.0], [100, 900.0]])]:
+        records = tmp_path / folder / "td3_hopper" / "records"
+        records.mkdir(parents=True, exist_ok=True)
+        (records / f"E__{mode}__{seed}.json").write_text(json.dumps(dict(env_id="E", mode=mode, seed=seed, returncode=0,
+                                                                            curve=curve, command="maper_td3.py")))
+    cell, _, title = late_lows.load_cell(tmp_path / "a" / "td3_hopper", tmp_path / "b" / "td3_hopper")
+    text = late_lows.report(cell, title, from_step=90, below=800, pairs=[("uniform", "sb3")])
+    # sb3's low (10) is before step 90; uniform's three lows are in both its runs, one of them its final
+    assert "| sb3 | 2 | 4 | 0 | 0 | 0 | none |" in text
+    assert "| uniform | 2 | 4 | 3 | 2 | 1 | 700 (1, 0k), 100 (1, 0k), 500 (2, 0k) |" in text
+    # by runs: 4 runs, 2 low, both in uniform's 2: 1 / C(4, 2) = 1/6; by evaluations: 8, 3 low, all 3 in
+    # uniform's 4: C(4, 3) / C(8, 3) = 4/56
+    assert "= 0.167 by runs, 0.071 by evaluations" in text
+    assert late_lows.upper_tail(10, 5, 5, 4) == pytest.approx(26 / 252)  # the base check's 4 of 5 runs against 1 of 5
