@@ -87,10 +87,19 @@ def load_scores(results: Path, score: str = "final") -> dict:
 def load_folders(folders: list, score: str = "final", cells: bool = False) -> dict:
     """load_scores of several folders into one dict; a mode that more than one folder holds is renamed
     mode@folder-name in every folder that holds it. With cells=True each folder is one cell of a sweep (e.g.
-    td3_hopper and sac_hopper, both on HopperBulletEnv-v0): its runs' env is the folder's name instead."""
+    td3_hopper and sac_hopper, both on HopperBulletEnv-v0): its runs' env is the folder's name instead, and folders
+    of one name are one cell, their seeds of a mode joined (a seed in two of them is refused)."""
     loaded = [(folder, load_scores(folder, score)) for folder in folders]
     if cells:
-        return {(folder.name, mode): by_seed for folder, scores in loaded for (_, mode), by_seed in scores.items()}
+        joined = {}
+        for folder, scores in loaded:
+            for (_, mode), by_seed in scores.items():
+                cell = joined.setdefault((folder.name, mode), {})
+                if set(cell) & set(by_seed):
+                    raise ValueError(f"{mode} seed {min(set(cell) & set(by_seed))} of cell {folder.name} is in two "
+                                     f"folders (the second: {folder}); a cell's run must be in one only")
+                cell.update(by_seed)
+        return joined
     holders = {}
     for folder, scores in loaded:
         for _, mode in scores:
@@ -257,7 +266,10 @@ def main():
     args = parser.parse_args()
     if len(args.results) > 1 and args.out is None:
         parser.error("with several --results folders, say where the report goes with --out")
-    scores = load_folders(args.results, args.score, args.cells)
+    try:
+        scores = load_folders(args.results, args.score, args.cells)
+    except ValueError as e:
+        parser.error(str(e))
     if args.envs:
         missing = sorted(set(args.envs) - {env for env, _ in scores})
         if missing:

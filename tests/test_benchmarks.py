@@ -392,6 +392,16 @@ def test_a_runs_score_is_its_final_or_its_mean_evaluation_and_cells_keep_their_f
     folders = [tmp_path / "td3_hopper", tmp_path / "sac_hopper"]
     assert aggregate.load_folders(folders, "mean", cells=True) == {("td3_hopper", "uniform"): {1: 4.0},
                                                                     ("sac_hopper", "uniform"): {1: 6.0}}
+    # a diagnostic's folder of the same name is the same cell: its seeds join the sweep's; a seed in both is refused
+    (tmp_path / "more" / "td3_hopper" / "records").mkdir(parents=True)
+    record = dict(env_id="HopperBulletEnv-v0", mode="uniform", seed=2, returncode=0, curve=[[10, 6.0], [20, 7.0]])
+    (tmp_path / "more" / "td3_hopper" / "records" / "HopperBulletEnv-v0__uniform__2.json").write_text(json.dumps(record))
+    folders.append(tmp_path / "more" / "td3_hopper")
+    assert aggregate.load_folders(folders, cells=True)[("td3_hopper", "uniform")] == {1: 2.0, 2: 7.0}
+    (tmp_path / "more" / "td3_hopper" / "records" / "HopperBulletEnv-v0__uniform__1.json").write_text(
+        json.dumps(dict(record, seed=1)))
+    with pytest.raises(ValueError, match="uniform seed 1 of cell td3_hopper is in two folders"):
+        aggregate.load_folders(folders, cells=True)
 
 
 def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(tmp_path):
