@@ -7,7 +7,9 @@
 # With the diagnostic's records in ${OUT}_per_squared/{td3_hopper,td3_halfcheetah} (mode per-squared, docs/results.md),
 # also its report there: cells.md with per-squared beside the sweep's modes, and aggregate_{final,mean}.md over the
 # two TD3 cells for uniform, per, per-squared and maper (complete seeds only); with the sampler experiment's records in
-# ${OUT}_sampler/{td3_hopper,td3_halfcheetah} (macn-per, maper-flat), the same over all six modes there.
+# ${OUT}_sampler/{td3_hopper,td3_halfcheetah} (macn-per, maper-flat), the same over all six modes there; with the
+# base check's extra TD3 Hopper runs in ${OUT}_base10/td3_hopper (our uniform seeds 6-10, SB3's seeds 6-10 and its
+# quiet-warm-up TD3), cells.md, aggregate_{final,mean}.md and late_lows.md of that cell there.
 # Usage: benchmarks/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -47,5 +49,20 @@ if [[ -d "$SAMPLER/td3_hopper/records" && -d "$SAMPLER/td3_halfcheetah/records" 
       --reference-file "$OUT/reference.json" --out "$SAMPLER/aggregate_$score.md" > /dev/null
   done
   echo "wrote $SAMPLER/cells.md and $SAMPLER/aggregate_{final,mean}.md"
+fi
+BASE="${OUT}_base10"  # the base check's TD3 Hopper at more seeds (docs/results.md, "The base check")
+if [[ -d "$BASE/td3_hopper/records" ]]; then
+  HOPPER=("$OUT/td3_hopper" "$BASE/td3_hopper")
+  "$PYTHON" benchmarks/cells.py --cells "${HOPPER[@]}" --out "$BASE/cells.md" > /dev/null
+  MODES=(uniform sb3)
+  if compgen -G "$BASE/td3_hopper/records/*__sb3-quiet-warmup__*.json" > /dev/null; then MODES+=(sb3-quiet-warmup); fi
+  for score in final mean; do
+    "$PYTHON" benchmarks/aggregate.py --results "${HOPPER[@]}" --cells --score "$score" --modes "${MODES[@]}" \
+      --reference-file "$OUT/reference.json" --out "$BASE/aggregate_$score.md" > /dev/null
+  done
+  PAIRS=(--compare uniform sb3)
+  [[ " ${MODES[*]} " == *" sb3-quiet-warmup "* ]] && PAIRS+=(--compare uniform sb3-quiet-warmup)
+  "$PYTHON" benchmarks/diagnostics/late_lows.py --cells "${HOPPER[@]}" "${PAIRS[@]}" > "$BASE/late_lows.md"
+  echo "wrote $BASE/cells.md, $BASE/aggregate_{final,mean}.md and $BASE/late_lows.md"
 fi
 echo "wrote $OUT/cells.md, $OUT/aggregate_final.md, $OUT/aggregate_mean.md and $OUT/{cell}/figure1.md"
