@@ -628,8 +628,9 @@ def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split
     cell, _, title = late_lows.load_cell(tmp_path / "a" / "td3_hopper", tmp_path / "b" / "td3_hopper")
     text = late_lows.report(cell, title, from_step=90, below=800, pairs=[("uniform", "sb3")])
     # sb3's low (10) is before step 90; uniform's three lows are in both its runs, one of them its final
-    assert "| sb3 | 2 | 4 | 0 | 0 | 0 | none |" in text
-    assert "| uniform | 2 | 4 | 3 | 2 | 1 | 700 (1, 0k), 100 (1, 0k), 500 (2, 0k) |" in text
+    # the late evaluations' mean per run: sb3 (950 + 900) / 2 = 925 and 900, so 912.5 ± 12.5; uniform 400 and 700
+    assert "| sb3 | 2 | 4 | 912 ± 12 | 0 | 0 | 0 | none |" in text
+    assert "| uniform | 2 | 4 | 550 ± 150 | 3 | 2 | 1 | 700 (1, 0k), 100 (1, 0k), 500 (2, 0k) |" in text
     # by runs: 4 runs, 2 low, both in uniform's 2: 1 / C(4, 2) = 1/6; by evaluations: 8, 3 low, all 3 in
     # uniform's 4: C(4, 3) / C(8, 3) = 4/56
     assert "= 0.167 by runs, 0.071 by evaluations" in text

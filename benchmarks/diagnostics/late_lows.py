@@ -2,9 +2,10 @@
 
 Our plain TD3 on HopperBulletEnv-v0 learns as fast as Stable-Baselines3's (the mean evaluation return) but ends
 lower (the final return), by runs that fall apart late. This counts, per mode of a cell, the evaluations from
---from-step on that fall below --below, and the runs that have one, and says how unlikely the split between two
-modes is were a low as likely in both (one-sided hypergeometric tails: of the N items of both modes, K low, the
-chance that the first mode's n hold k or more of them). Counted by runs, the items are independent; counted by
+--from-step on (and their mean per run: a late score steadier than the final one), those that fall below --below,
+and the runs that have one, and says how unlikely the split between two modes is were a low as likely in both
+(one-sided hypergeometric tails: of the N items of both modes, K low, the chance that the first mode's n hold k or
+more of them). Counted by runs, the items are independent; counted by
 evaluations they are not (one run's evaluations follow one policy), so that chance understates the real one.
 
   python benchmarks/diagnostics/late_lows.py --cells benchmarks/results/cc150k/td3_hopper \
@@ -17,6 +18,8 @@ import argparse
 import sys
 from math import comb
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: cells.py
 from cells import load_cell  # noqa: E402
@@ -31,7 +34,10 @@ def late_lows(curves: dict, from_step: int, below: float) -> dict:
     """One mode's {seed: curve}: its late evaluations, the low ones as (seed, step, return), and the runs with one."""
     late = [(seed, step, value) for seed, curve in sorted(curves.items()) for step, value in curve if step >= from_step]
     lows = [item for item in late if item[2] < below]
+    late_seeds = sorted({seed for seed, _, _ in late})
+    run_means = [np.mean([value for s, _, value in late if s == seed]) for seed in late_seeds]
     return dict(runs=len(curves), evaluations=len(late), lows=lows, low_runs=len({seed for seed, _, _ in lows}),
+                late_mean=(float(np.mean(run_means)), float(np.std(run_means))) if run_means else (float("nan"),) * 2,
                 low_finals=[(seed, curve[-1][1]) for seed, curve in sorted(curves.items()) if curve[-1][1] < below])
 
 
@@ -44,11 +50,12 @@ def split_chance(first: dict, second: dict, unit: str) -> float:
 def report(cell: dict, title: str, from_step: int, below: float, pairs: list) -> str:
     modes = {mode: late_lows(curves, from_step, below) for mode, curves in cell.items()}
     lines = [f"## {title}: evaluations from {from_step:,} steps on below {below:,.0f}", "",
-             "| mode | runs | late evaluations | below | runs with one | finals below | the low ones: return (seed, step) |",
-             "|---|---|---|---|---|---|---|"]
+             "| mode | runs | late evaluations | their mean per run, mean ± std | below | runs with one | finals below | "
+             "the low ones: return (seed, step) |", "|---|---|---|---|---|---|---|---|"]
     for mode, m in modes.items():
         which = ", ".join(f"{value:,.0f} ({seed}, {step // 1000}k)" for seed, step, value in m["lows"]) or "none"
-        lines.append(f"| {mode} | {m['runs']} | {m['evaluations']} | {len(m['lows'])} | {m['low_runs']} | "
+        lines.append(f"| {mode} | {m['runs']} | {m['evaluations']} | {m['late_mean'][0]:,.0f} ± {m['late_mean'][1]:,.0f} | "
+                     f"{len(m['lows'])} | {m['low_runs']} | "
                      f"{len(m['low_finals'])} | {which} |")
     lines.append("")
     for a, b in pairs:
