@@ -634,4 +634,6 @@ def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split
     # by runs: 4 runs, 2 low, both in uniform's 2: 1 / C(4, 2) = 1/6; by evaluations: 8, 3 low, all 3 in
     # uniform's 4: C(4, 3) / C(8, 3) = 4/56
     assert "= 0.167 by runs, 0.071 by evaluations" in text
+    # each late step's mean over the runs: at 100, sb3 (950 + 900) / 2, uniform (100 + 900) / 2
+    assert "| 100 | 925 (0/2) | 500 (0/2) |" in text
     assert late_lows.upper_tail(10, 5, 5, 4) == pytest.approx(26 / 252)  # the base check's 4 of 5 runs against 1 of 5

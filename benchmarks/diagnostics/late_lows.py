@@ -5,7 +5,7 @@ lower (the final return), by runs that fall apart late. This counts, per mode of
 --from-step on (and their mean per run: a late score steadier than the final one), those that fall below --below,
 and the runs that have one, and says how unlikely the split between two modes is were a low as likely in both
 (one-sided hypergeometric tails: of the N items of both modes, K low, the chance that the first mode's n hold k or
-more of them). Counted by runs, the items are independent; counted by
+more of them); and each late evaluation's mean over the runs, step by step. Counted by runs, the items are independent; counted by
 evaluations they are not (one run's evaluations follow one policy), so that chance understates the real one.
 
   python benchmarks/diagnostics/late_lows.py --cells benchmarks/results/cc150k/td3_hopper \
@@ -64,6 +64,15 @@ def report(cell: dict, title: str, from_step: int, below: float, pairs: list) ->
         lines.append(f"- {a} against {b}: P(as many lows in {a} or more | as likely in both) = "
                      f"{split_chance(modes[a], modes[b], 'runs'):.3f} by runs, "
                      f"{split_chance(modes[a], modes[b], 'evaluations'):.3f} by evaluations (not independent)")
+    lines += ["", "Each late evaluation's mean over the runs (how many of them at 2,000 or more):", "",
+              "| step | " + " | ".join(modes) + " |", "|---|" + "---|" * len(modes)]
+    steps = sorted({step for curves in cell.values() for curve in curves.values() for step, _ in curve if step >= from_step})
+    for step in steps:
+        cells = []
+        for curves in cell.values():
+            values = [value for curve in curves.values() for s, value in curve if s == step]
+            cells.append(f"{np.mean(values):,.0f} ({sum(v >= 2000 for v in values)}/{len(values)})" if values else "")
+        lines.append(f"| {step:,} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
