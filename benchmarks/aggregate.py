@@ -95,8 +95,9 @@ def load_folders(folders: list, score: str = "final", cells: bool = False) -> di
         for folder, scores in loaded:
             for (_, mode), by_seed in scores.items():
                 cell = joined.setdefault((folder.name, mode), {})
-                if set(cell) & set(by_seed):
-                    raise ValueError(f"{mode} seed {min(set(cell) & set(by_seed))} of cell {folder.name} is in two "
+                twice = set(cell) & set(by_seed)
+                if twice:
+                    raise ValueError(f"{mode} seed {min(twice)} of cell {folder.name} is in two "
                                      f"folders (the second: {folder}); a cell's run must be in one only")
                 cell.update(by_seed)
         return joined

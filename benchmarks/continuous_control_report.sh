@@ -54,14 +54,14 @@ BASE="${OUT}_base10"  # the base check's TD3 Hopper at more seeds (docs/results.
 if [[ -d "$BASE/td3_hopper/records" ]]; then
   HOPPER=("$OUT/td3_hopper" "$BASE/td3_hopper")
   "$PYTHON" benchmarks/cells.py --cells "${HOPPER[@]}" --out "$BASE/cells.md" > /dev/null
-  MODES=(uniform sb3)
-  if compgen -G "$BASE/td3_hopper/records/*__sb3-quiet-warmup__*.json" > /dev/null; then MODES+=(sb3-quiet-warmup); fi
+  MODES=(uniform sb3) PAIRS=(--compare uniform sb3)
+  if compgen -G "$BASE/td3_hopper/records/*__sb3-quiet-warmup__*.json" > /dev/null; then
+    MODES+=(sb3-quiet-warmup) PAIRS+=(--compare uniform sb3-quiet-warmup)
+  fi
   for score in final mean; do
     "$PYTHON" benchmarks/aggregate.py --results "${HOPPER[@]}" --cells --score "$score" --modes "${MODES[@]}" \
       --reference-file "$OUT/reference.json" --out "$BASE/aggregate_$score.md" > /dev/null
   done
-  PAIRS=(--compare uniform sb3)
-  [[ " ${MODES[*]} " == *" sb3-quiet-warmup "* ]] && PAIRS+=(--compare uniform sb3-quiet-warmup)
   "$PYTHON" benchmarks/diagnostics/late_lows.py --cells "${HOPPER[@]}" "${PAIRS[@]}" > "$BASE/late_lows.md"
   echo "wrote $BASE/cells.md, $BASE/aggregate_{final,mean}.md and $BASE/late_lows.md"
 fi
