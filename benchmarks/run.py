@@ -6,7 +6,8 @@ each run's TensorBoard scalars, and writes to --out:
                 torch, gymnasium and the env packages, host, CPU count and device of the machine the run ran
                 on (measured there, on a cluster too), start and end, exit code, status, attempts
   records/{run}.json  written the moment a run ends: the same provenance, wall-clock time, and what the
-                tables need (evaluations, training returns, speeds); small, meant to be committed
+                tables need (evaluations with their episode lengths and forward distances, training returns,
+                speeds); small, meant to be committed
   results.csv   one row per run: final evaluation return, env steps and gradient steps per second
                 after learning starts, wall-clock seconds (and
                 the first step at which the evaluation return reached --threshold)
@@ -323,7 +324,8 @@ def summarise(run_dir: Path) -> dict:
     """What the results tables need from one run's TensorBoard scalars, and its learning signals thinned."""
     scalars = read_scalars(run_dir) if run_dir.exists() else {}
     last = lambda key: scalars[key][-1][1] if scalars.get(key) else None  # noqa: E731
-    return dict(curve=scalars.get("eval/episodic_return", []), train_returns=scalars.get("charts/episodic_return", []),
+    return dict(curve=scalars.get("eval/episodic_return", []), eval_lengths=scalars.get("eval/episode_length", []),
+                eval_forward=scalars.get("eval/forward_distance", []), train_returns=scalars.get("charts/episodic_return", []),
                 sps=last("charts/SPS"), gps=last("charts/gradient_steps_per_second"),
                 learning={tag: thinned(values) for tag, values in sorted(scalars.items()) if tag.startswith(LEARNING_TAGS)})
 
@@ -550,7 +552,7 @@ def main():
                 (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
             record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
                           **{k: run[k] for k in ("wall_s", "run_wall_s", "attempt_wall_s", "sps", "gps", "curve",
-                                                 "train_returns", "learning")})
+                                                 "eval_lengths", "eval_forward", "train_returns", "learning")})
             run.update(commit=provenance["commit"], dirty=provenance["dirty"], status=status)
             write_atomically(out / "records" / f"{run['name']}.json", json.dumps(record))  # a record is whole or absent
             if code == 0 and args.delete_checkpoints:  # only once the record is safe

@@ -183,3 +183,26 @@ def test_evaluation_measures_the_discounted_return_and_the_q_estimate_at_the_sta
     assert evaluation["returns"] == [7.0, 7.0]
     assert evaluation["discounted"] == [1 + 0.5 * 2 + 0.25 * 4] * 2
     assert evaluation["q_estimates"] == [3.0, 3.0]  # min(Q1, Q2) at s_0 only
+    assert evaluation["lengths"] == [3, 3] and evaluation["forward"] == []  # no x position reported: none measured
+
+
+class WalkingThreeStepEnv(ThreeStepEnv):
+    """ThreeStepEnv whose body is at x = 0.5 at the start and moves 0.25 t forward by step t (MuJoCo's info key)."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, _ = super().reset(seed=seed)
+        return obs, {"x_position": 0.5}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, _ = super().step(action)
+        return obs, reward, terminated, truncated, {"x_position": 0.5 + 0.25 * self.t}
+
+
+@pytest.mark.parametrize("script", [*SCRIPTS, "maper_mbpo.py"])
+def test_evaluation_measures_the_episode_length_and_the_forward_distance(script):
+    module = importlib.import_module(script[:-3])
+    env = WalkingThreeStepEnv()
+    actor = module.Actor(3, env.action_space, (8,))
+    evaluation = module.evaluate(actor, StateCritic(5.0), StateCritic(3.0), env, 2, 0, "cpu", gamma=0.5)
+    assert evaluation["lengths"] == [3, 3]
+    assert evaluation["forward"] == [0.75, 0.75]  # x at the end (0.5 + 0.75) minus x at the start (0.5)
