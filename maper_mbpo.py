@@ -4,10 +4,15 @@
 # open are in docs/decisions.md. Run: python maper_mbpo.py --env-id Hopper-v5
 # Read top to bottom: flags, the dynamics ensemble and its rollouts, SAC with MaCN and MaPER's pieces, then the
 # training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
+import signal
+import sys
+
+if __name__ == "__main__":  # Ctrl-C during the imports (seconds) or start-up: one line, not their traceback
+    signal.signal(signal.SIGINT, lambda *_: sys.exit("maper_mbpo.py: interrupted by Ctrl-C outside the training loop"))
 import copy
+import math
 import os
 import random
-import sys
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal, Optional
@@ -231,6 +236,9 @@ def resolve_defaults(args: Args) -> Args:
 
 
 def check_args(args: Args):
+    not_finite = [name for name, value in asdict(args).items() if isinstance(value, float) and not math.isfinite(value)]
+    if not_finite:  # tyro reads "inf" and "nan" as floats; no flag of this script means anything by them
+        fail(f"--{not_finite[0].replace('_', '-')} must be a finite number")
     positive = dict(total_timesteps=args.total_timesteps, steps_per_epoch=args.steps_per_epoch, buffer_size=args.buffer_size,
                     batch_size=args.batch_size, updates_per_step=args.updates_per_step, ensemble_size=args.ensemble_size,
                     num_elites=args.num_elites, model_batch_size=args.model_batch_size, model_patience=args.model_patience,

@@ -4,9 +4,14 @@
 # docs/decisions.md. Run: python maper_rainbow.py --env-id ALE/Pong-v5
 # Read top to bottom: flags, the Atari env and the frame replay, the network and MaPER's losses, then the
 # training loop; the run's plumbing (checkpoints, stop signals) is in common/checkpoint.py.
+import signal
+import sys
+
+if __name__ == "__main__":  # Ctrl-C during the imports (seconds) or start-up: one line, not their traceback
+    signal.signal(signal.SIGINT, lambda *_: sys.exit("maper_rainbow.py: interrupted by Ctrl-C outside the training loop"))
+import math
 import os
 import random
-import sys
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal, NamedTuple, Optional
@@ -154,6 +159,9 @@ def fail(message: str):
 
 
 def check_args(args: Args):
+    not_finite = [name for name, value in asdict(args).items() if isinstance(value, float) and not math.isfinite(value)]
+    if not_finite:  # tyro reads "inf" and "nan" as floats; no flag of this script means anything by them
+        fail(f"--{not_finite[0].replace('_', '-')} must be a finite number")
     if min(args.total_timesteps, args.buffer_size, args.batch_size, args.train_frequency, args.n_step,
            args.target_network_frequency, args.loss_window, args.hidden_size, args.model_hidden_size) < 1:
         fail("--total-timesteps, --buffer-size, --batch-size, --train-frequency, --n-step, "

@@ -3,9 +3,14 @@
 # in docs/decisions.md. Run: python maper_td3.py --env-id HumanoidBulletEnv-v0
 # Read top to bottom: flags, start-up checks, envs, the networks (MaCN, the actor), the errors and priorities, then the
 # training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
+import signal
+import sys
+
+if __name__ == "__main__":  # Ctrl-C during the imports (seconds) or start-up: one line, not their traceback
+    signal.signal(signal.SIGINT, lambda *_: sys.exit("maper_td3.py: interrupted by Ctrl-C outside the training loop"))
+import math
 import os
 import random
-import sys
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal, Optional
@@ -144,6 +149,9 @@ def fail(message: str):
 
 
 def check_args(args: Args):
+    not_finite = [name for name, value in asdict(args).items() if isinstance(value, float) and not math.isfinite(value)]
+    if not_finite:  # tyro reads "inf" and "nan" as floats; no flag of this script means anything by them
+        fail(f"--{not_finite[0].replace('_', '-')} must be a finite number")
     if args.total_timesteps < 1 or args.num_envs < 1 or args.buffer_size < 1 or args.batch_size < 1:
         fail("--total-timesteps, --num-envs, --buffer-size and --batch-size must all be positive")
     if args.batch_size > args.buffer_size:

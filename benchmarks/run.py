@@ -45,6 +45,7 @@ Example (the learning check of docs/results.md):
 import argparse
 import csv
 import fcntl
+import io
 import json
 import os
 import platform
@@ -412,10 +413,16 @@ def main():
     if not script.exists():
         parser.error(f"no script {script}")
 
+    if args.total_timesteps is not None and args.total_timesteps <= 0:
+        parser.error(f"--total-timesteps must be positive (got {args.total_timesteps})")
     out = args.out.resolve()
-    (out / "logs").mkdir(parents=True, exist_ok=True)
-    (out / "records").mkdir(exist_ok=True)
-    (out / "locks").mkdir(exist_ok=True)
+    writable = can_write(out)
+    if not writable and not args.report_only:
+        parser.error(f"--out {out}: cannot write there ({writable.reason})")
+    if writable:
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        (out / "records").mkdir(exist_ok=True)
+        (out / "locks").mkdir(exist_ok=True)
     runs = []  # seeds outer, modes inner: interleaved in time
     for r in recorded:  # --report-only of the records as they are: each run's command is its record's
         name = f"{r['env_id'].replace('/', '_')}__{r['mode']}__{r['seed']}"
@@ -431,7 +438,11 @@ def main():
                 runs.append(dict(env_id=env_id, mode=mode, seed=seed, name=name, command=command))
 
     # one driver per folder; a report alone is written only while no driver writes the same files
-    folder_lock, write = hold_lock(out / ".run.lock", "run.py" + " --report-only" * args.report_only), True
+    if not writable:  # --report-only of a folder that cannot be written: the report is printed, nothing is written
+        print(f"run.py: {out} cannot be written ({writable.reason}): this report is printed, not written", flush=True)
+        folder_lock, write = True, False
+    else:
+        folder_lock, write = hold_lock(out / ".run.lock", "run.py" + " --report-only" * args.report_only), True
     if folder_lock is None:
         holder = (out / ".run.lock").read_text().strip()
         if not args.report_only:
@@ -518,6 +529,8 @@ def main():
                 went_on = resumed_from if attempt == 1 else went_on
                 if resume is not None:
                     command = [*command, "--resume", str(resume)]
+                    if resume == saved:  # (the state before it is named where it is chosen)
+                        print(f"{run['name']}: resuming from {resume} (step {resumed_from})", flush=True)
                 else:  # nothing to go on from: start afresh, with what a died run left moved aside
                     set_aside(out, run["name"])
                 provenance = dict(command=shlex.join(command), status="running", start=stamp(start))
@@ -535,6 +548,8 @@ def main():
                     code, failure = None, f"{type(e).__name__}: {lines[-1][:300]}"
                     print(f"{run['name']}: attempt {attempt}: {failure}", flush=True)
                 attempt_s.append(round(time.time() - attempt_start, 1))
+                if code not in (0, None) and not stopped and failure is None:
+                    failure = last_line(log)  # the run's own one line (or a traceback's last)
                 if code == 0 or stopped:  # finished, or this driver was stopped: not a failure to retry
                     break
             wall_s = time.time() - start
@@ -558,7 +573,8 @@ def main():
             if code == 0 and args.delete_checkpoints:  # only once the record is safe
                 saved.unlink(missing_ok=True)
                 Path(previous_path(saved)).unlink(missing_ok=True)
-        print(f"{run['name']}: {status}, exit {code} after {run['wall_s']:.0f} s", flush=True)
+        print(f"{run['name']}: {status}, exit {code} after {run['wall_s']:.0f} s"
+              + (f": {failure}" if status == "failed" and failure else ""), flush=True)
         with lock:
             report(args, out, runs, write)
         return run
@@ -592,10 +608,14 @@ def main():
         broken = [(run["name"], f.exception()) for run, f in zip(todo, futures) if f.exception() is not None]
         for name, e in broken:  # a bug of run.py's own, not the run's: named, and the others still reported
             print(f"run.py: error while handling {name}: {type(e).__name__}: {e}", flush=True)
-    report(args, out, runs, write)
+    written = report(args, out, runs, write)
     if not args.report_only and stopped:
         sys.exit(128 + stopped[0])
-    if not args.report_only and broken:
+    failed = [run["name"] for run in runs if run.get("status") == "failed"] if not args.report_only else []
+    if failed:
+        sys.exit(f"run.py: {len(failed)} of {len(todo)} runs failed ({', '.join(failed[:5])}"
+                 f"{', ...' if len(failed) > 5 else ''}): each one's reason is above and in its record's `failure`")
+    if broken or not written:
         sys.exit(1)
 
 
@@ -641,19 +661,57 @@ def stamp(t: float) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t))
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write `text` to `path` through a temporary file, synced to disk before it is renamed over `path`."""
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
+def write_atomically(path: Path, content: str | bytes) -> None:
+    """Write `content` to `path` through a temporary file, synced to disk before it is renamed over `path`: a full
+    disk or a crash leaves `path` as it was (the temporary file removed), never half-written."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb" if isinstance(content, bytes) else "w") as f:
+            f.write(content)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     tmp.replace(path)
     directory = os.open(path.parent, os.O_RDONLY)  # and the rename itself
     try:
         os.fsync(directory)
     finally:
         os.close(directory)
+
+
+class Writable:
+    """Whether a folder can be written (truthy), and if not, why (`reason`)."""
+
+    def __init__(self, reason: str = None):
+        self.reason = reason
+
+    def __bool__(self):
+        return self.reason is None
+
+
+def can_write(folder: Path) -> Writable:
+    """Whether `folder` (made if missing) takes a file: tried with a small one, removed at once."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+        return Writable()
+    except OSError as e:
+        return Writable(e.strerror or type(e).__name__)
+
+
+def last_line(log: Path) -> str | None:
+    """The last non-empty line of a run's log (the scripts end a failed run with one line saying why), or None."""
+    try:
+        with open(log, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+            lines = [line.strip() for line in f.read().decode(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        return None
+    return lines[-1][:300] if lines else None
 
 
 def finished(run: dict) -> bool:
@@ -663,7 +721,8 @@ def finished(run: dict) -> bool:
 
 def report(args, out: Path, runs: list, write: bool = True):
     """results.csv, results.md and curves.png of the command's runs: the results of the finished ones (a run's
-    record says so), and which runs have not finished; only printed when `write` is False."""
+    record says so), and which runs have not finished; only printed when `write` is False. Each file is written
+    whole or not at all; returns False, having said so in one line, when one could not be written."""
     asked = runs
     runs = [run for run in runs if "returncode" in run]  # recorded: finished, interrupted or failed
     for run in runs:
@@ -675,11 +734,10 @@ def report(args, out: Path, runs: list, write: bool = True):
 
     columns = ["env_id", "mode", "seed", "status", "final_eval", "steps_to_threshold", "sps", "gps", "wall_s",
                "returncode", "commit", "dirty"]
-    if write:
-        with open(out / "results.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(runs)
+    table = io.StringIO(newline="")
+    writer = csv.DictWriter(table, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(runs)
 
     command = "python benchmarks/run.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     threshold = args.threshold is not None
@@ -718,21 +776,33 @@ def report(args, out: Path, runs: list, write: bool = True):
         counted = ", ".join(f"{m} ({others.count(m)})" for m in sorted(set(others)))
         lines += ["", f"This report covers the runs of the command above only; the folder has other records too: "
                       f"{counted} (by mode; `--report-only` with their modes and seeds reports them)."]
-    if write:
-        (out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     if not write:
-        return
+        return True
+    try:
+        write_atomically(out / "results.csv", table.getvalue())
+        write_atomically(out / "results.md", "\n".join(lines) + "\n")
+        figure = curves_png(args, done)
+        if figure is not None:
+            write_atomically(out / "curves.png", figure)
+    except OSError as e:
+        print(f"run.py: error: the report could not be written into {out} ({e.strerror or e}); the files there are "
+              "as they were, and the records are kept: `--report-only` writes it again", flush=True)
+        return False
+    return True
 
+
+def curves_png(args, done: list) -> bytes | None:
+    """curves.png's bytes: each env's eval/episodic_return, mean over seeds with its 95% interval, per mode."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return
+        return None
     if not any(r["curve"] for r in done):
-        return
+        return None
     fig, axes = plt.subplots(1, len(args.env_ids), figsize=(5 * len(args.env_ids), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], args.env_ids):
         for mode in args.modes:
@@ -748,7 +818,10 @@ def report(args, out: Path, runs: list, write: bool = True):
         ax.set(title=env_id, xlabel="environment steps", ylabel="eval/episodic_return")
         ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=120)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
+    plt.close(fig)
+    return png.getvalue()
 
 
 if __name__ == "__main__":

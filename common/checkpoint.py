@@ -19,10 +19,12 @@ damaged on disk or in a copy is refused with one line naming it instead of being
 """
 
 import dataclasses
+import errno
 import hashlib
 import math
 import os
 import random
+import shutil
 import signal
 import sys
 import time
@@ -43,6 +45,30 @@ RUN_CONTROL = {  # flags that may differ between a run and its resume: they do n
 
 class CheckpointError(Exception):
     """A checkpoint that cannot be resumed here; the message says why."""
+
+
+class SaveFailed(Exception):
+    """A checkpoint could not be written (a full disk, a folder that cannot be written): the checkpoints written
+    before it are intact and its temporary file is removed; the message says why and what is left."""
+
+
+def _why_not_written(error: BaseException, folder: Path) -> str:
+    """Why a write into `folder` failed, in words: a full disk named as such (torch reports one as a RuntimeError
+    of its zip writer, "unexpected pos ...", the OSError behind it lost), else the error's own first line."""
+    chain, seen = [], error
+    while seen is not None and len(chain) < 8:
+        chain.append(seen)
+        seen = seen.__cause__ or seen.__context__
+    codes = {e.errno for e in chain if isinstance(e, OSError)}
+    try:
+        full = shutil.disk_usage(folder).free < 1 << 20
+    except OSError:
+        full = False
+    if errno.ENOSPC in codes or errno.EDQUOT in codes or full:
+        return "the disk is full"
+    first = next((e for e in chain if isinstance(e, OSError) and e.strerror), error)
+    text = first.strerror if isinstance(first, OSError) and first.strerror else str(first).strip().splitlines()[0][:200]
+    return f"{type(first).__name__}: {text}"
 
 
 def _state(g):
@@ -186,15 +212,23 @@ def previous_path(path) -> str:
 def save(state: dict, path) -> None:
     """Write `state` and its checksum to `path` atomically: to path.tmp first, synced to disk, then renamed over
     path (and the rename synced), so that a crash or power loss leaves either the old checkpoint or the new one.
-    A good checkpoint (not an .error.pt) that `path` held of another step is moved to previous_path(path) first."""
+    A good checkpoint (not an .error.pt) that `path` held of another step is moved to previous_path(path) first.
+    A write that fails (a full disk) removes its temporary file and raises SaveFailed; nothing else is touched.
+    The state at an error ({script}.error.pt) is marked so (`at_error`): `load` never resumes from it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     state = _on_cpu(dict(state, format=FORMAT))  # readable on a machine with no GPU
-    with open(tmp, "wb") as f:
-        torch.save(dict(state, checksum=checksum(state)), f)
-        f.flush()
-        os.fsync(f.fileno())
+    if path.stem.endswith(".error"):
+        state["at_error"] = True
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            torch.save(dict(state, checksum=checksum(state)), f)
+            f.flush()
+            os.fsync(f.fileno())
+    except (OSError, RuntimeError) as e:
+        tmp.unlink(missing_ok=True)
+        raise SaveFailed(f"could not write the checkpoint {path}: {_why_not_written(e, path.parent)}") from None
     if not path.stem.endswith(".error") and path.exists() and saved_step(path) != state.get("global_step"):
         os.replace(path, previous_path(path))  # (a save at the step of the last one, e.g. the final one, replaces it)
     os.replace(tmp, path)
@@ -222,13 +256,22 @@ def _read(path, mmap: bool = False) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except OSError:
         raise
-    except Exception as e:
-        raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {str(e)[:200]})") from None
+    except Exception:  # torch's own text (cut mid-sentence, or advice to load unsafely) is not passed on
+        raise CheckpointError(f"cannot read checkpoint {path}: the file is damaged (empty, truncated or overwritten) "
+                              f"or not a checkpoint of these scripts{_before_it(path)}") from None
     if not isinstance(state, dict) or "script" not in state or "args" not in state or "global_step" not in state:
-        raise CheckpointError(f"{path} is not a checkpoint of these scripts")
+        raise CheckpointError(f"{path} is not a checkpoint of these scripts{_before_it(path)}")
     if "checksum" in state and checksum(state) != state["checksum"]:
-        raise CheckpointError(f"{path} is corrupt: its content does not match the checksum written with it")
+        raise CheckpointError(f"{path} is corrupt: its content does not match the checksum written with it"
+                              f"{_before_it(path)}")
     return state
+
+
+def _before_it(path) -> str:
+    """"; the good state before it is in {script}.prev.pt" where that file exists beside `path`, else ""."""
+    previous = previous_path(path)
+    return f"; the good state before it is in {previous}" if not Path(path).stem.endswith(".prev") \
+        and os.path.exists(previous) else ""
 
 
 def verified_step(path):
@@ -261,6 +304,12 @@ def load(path, script: str, args: dict) -> dict:
         raise CheckpointError(f"no checkpoint at {path}") from None
     except OSError as e:
         raise CheckpointError(f"cannot read checkpoint {path} ({type(e).__name__}: {str(e)[:200]})") from None
+    if state.get("at_error") or Path(path).stem.endswith(".error"):
+        good = Path(path).with_name(Path(path).name.replace(".error", ""))
+        good = good if good.exists() else Path(previous_path(good))
+        last = f"the last good one is {good}" if good.exists() else "there is no good checkpoint beside it"
+        raise CheckpointError(f"{path} is the state at an error (possibly NaN weights), kept for inspection and never "
+                              f"resumed from; {last}")
     if state["script"] != script:
         raise CheckpointError(f"{path} is a checkpoint of {state['script']}, not of {script}")
     if state.get("format") != FORMAT:
@@ -308,6 +357,7 @@ class StopSignals:
     def _handle(self, signum, frame):
         if self.received is not None:
             if signum == signal.SIGINT:  # Ctrl-C twice: stop now
+                print("second Ctrl-C: stopping at once, without a checkpoint", file=sys.stderr, flush=True)
                 signal.signal(signum, signal.SIG_DFL)
                 os.kill(os.getpid(), signum)
             return
@@ -369,7 +419,31 @@ def resolve_run(args, script: str) -> tuple:
                              f"not --run-name {args.run_name!r}")
     run_name = resumed["run_name"] if resumed else (
         args.run_name or f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    unwritable = cannot_write(Path("runs") / run_name)
+    if unwritable:
+        raise SystemExit(f"{script}: error: cannot write the run's folder {Path('runs', run_name).absolute()} "
+                         f"({unwritable}); start the run from a folder that can be written")
+    if resumed:
+        print(f"{script}: resuming run {run_name} from {args.resume} at step {resumed['global_step']}",
+              file=sys.stderr, flush=True)
     return resumed, run_name, f"runs/{run_name}/{args.exp_name}.pt", args.save_model or args.checkpoint_frequency > 0
+
+
+def cannot_write(folder: Path) -> str | None:
+    """Why `folder` could not be made and written (e.g. "Read-only file system"), or None: a small file is written in
+    its nearest existing parent and removed, and nothing is left behind."""
+    existing = folder.absolute()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"{existing} is not a folder"
+    probe = existing / f".write-test.{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        return e.strerror or type(e).__name__
+    return None
 
 
 def restore(resumed: dict, script: str, path: str, modules: dict, loss_weights, device, buffers: dict) -> tuple:
@@ -408,7 +482,7 @@ class Lifecycle:
                  steps_per_iteration: int = 1, close=()):
         self.script, self._save, self.path, self.checkpointing = script, save, path, checkpointing
         self.frequency, self.done, self.end, self.steps = frequency, start, end, steps_per_iteration
-        self._close, self._signals = close, StopSignals()
+        self._close, self._signals, self._saving = close, StopSignals(), False
 
     @property
     def stop(self):
@@ -419,7 +493,9 @@ class Lifecycle:
         """Iteration `iteration` is finished: its checkpoint, when one is due."""
         self.done = iteration
         if self.frequency and iteration * self.steps % self.frequency < self.steps:
+            self._saving = True  # an error from here on is the save's: the iteration itself was done
             self._save(iteration, self.path)
+            self._saving = False
 
     def __enter__(self):
         self._signals.__enter__()
@@ -427,7 +503,9 @@ class Lifecycle:
 
     def _finish(self) -> None:
         if self.checkpointing:
+            self._saving = True
             self._save(self.done, self.path)
+            self._saving = False
             if self.stop is None:
                 print(f"checkpoint saved to {self.path}", file=sys.stderr)
         if self.stop is not None:
@@ -443,9 +521,14 @@ class Lifecycle:
                     error, in_final_save = e, True
             if not isinstance(error, (Exception, KeyboardInterrupt)):  # None, or SystemExit: nothing to add
                 return False
+            if isinstance(error, SaveFailed):  # the disk, not the run: nothing more is written, one line
+                good = saved_step(self.path)
+                last = (f"the last good checkpoint is {self.path} (step {good})" if good is not None
+                        else "no good checkpoint was written before it")
+                raise SystemExit(f"{self.script}: stopped at step {self.done * self.steps}: {error}; {last}") from None
             error_saved = self.checkpointing and save_at_error(
                 lambda: self._save(self.done, error_path(self.path)), self.script)
-            step = (self.done + (self.done < self.end)) * self.steps  # the step it was on
+            step = (self.done + (self.done < self.end and not self._saving)) * self.steps  # the step it was on
             where = where_stopped(self.script, step, self.path if self.checkpointing else None, error_saved)
             if isinstance(error, Diverged):  # the run has diverged: one line, no traceback
                 raise SystemExit(f"{where}: {error}") from None
