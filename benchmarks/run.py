@@ -43,6 +43,7 @@ Example (the learning check of docs/results.md):
 """
 
 import argparse
+import contextlib
 import csv
 import fcntl
 import io
@@ -269,8 +270,9 @@ def hold_lock(path: Path, what: str):
         return None
     f.seek(0)
     f.truncate()
-    f.write(f"{what}: pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
-    f.flush()
+    line = f"{what}: pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n"
+    with contextlib.suppress(OSError):  # a full disk: the lock holds all the same, without the line naming its holder
+        os.write(f.fileno(), line.encode())  # unbuffered: nothing left to fail again when the file is closed
     return f
 
 
@@ -312,6 +314,8 @@ def environment(packages: tuple = PACKAGES, gpu: bool = True) -> dict:
 # the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone
 LEARNING_TAGS = ("losses/", "charts/xi_", "charts/clip_fraction", "charts/feature_variance", "charts/q_estimate",
                  "charts/is_weight_mean", "charts/beta", "eval/q_estimate", "eval/discounted_return")
+# what a run's parts cost, kept whole: maper_mbpo.py's time/{part}_s and its SAC updates per second, one value an epoch
+TIMING_TAGS = ("time/", "charts/gradient_steps_per_second")
 
 
 def thinned(series: list, points: int = 100) -> list:
@@ -328,7 +332,8 @@ def summarise(run_dir: Path) -> dict:
     return dict(curve=scalars.get("eval/episodic_return", []), eval_lengths=scalars.get("eval/episode_length", []),
                 eval_forward=scalars.get("eval/forward_distance", []), train_returns=scalars.get("charts/episodic_return", []),
                 sps=last("charts/SPS"), gps=last("charts/gradient_steps_per_second"),
-                learning={tag: thinned(values) for tag, values in sorted(scalars.items()) if tag.startswith(LEARNING_TAGS)})
+                learning={tag: thinned(values) for tag, values in sorted(scalars.items()) if tag.startswith(LEARNING_TAGS)},
+                timing={tag: values for tag, values in sorted(scalars.items()) if tag.startswith(TIMING_TAGS)})
 
 
 def mean_std(values) -> str:
@@ -567,7 +572,7 @@ def main():
                 (out / "runs" / run["name"] / "run.json").write_text(json.dumps(provenance, indent=1))
             record = dict(env_id=run["env_id"], mode=run["mode"], seed=run["seed"], **provenance,
                           **{k: run[k] for k in ("wall_s", "run_wall_s", "attempt_wall_s", "sps", "gps", "curve",
-                                                 "eval_lengths", "eval_forward", "train_returns", "learning")})
+                                                 "eval_lengths", "eval_forward", "train_returns", "learning", "timing")})
             run.update(commit=provenance["commit"], dirty=provenance["dirty"], status=status)
             write_atomically(out / "records" / f"{run['name']}.json", json.dumps(record))  # a record is whole or absent
             if code == 0 and args.delete_checkpoints:  # only once the record is safe
@@ -579,7 +584,7 @@ def main():
             report(args, out, runs, write)
         return run
 
-    done = [run for run in runs if load_record(run)]
+    done, broken = [run for run in runs if load_record(run)], []
     lost = [run["name"] for run in runs if run not in done and (run["env_id"], run["mode"], str(run["seed"])) in old_results]
     if lost:  # a folder whose runs were deleted (before records existed): its results.csv is all that is left of them
         sys.exit(f"run.py: error: {out}/results.csv holds {len(lost)} finished runs that have neither a record nor a run "

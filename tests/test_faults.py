@@ -218,11 +218,13 @@ def test_a_resumed_run_says_where_it_resumes(tmp_path):
 
 
 def test_a_reissued_sweep_says_it_resumes(tmp_path):
-    extra = FLAGS + " --checkpoint-frequency 150"
+    """A run of the sweep's that a killed driver left at step 250 (its first gradient steps done): the sweep issued
+    again goes on from its checkpoint and says so."""
+    extra = FLAGS + " --checkpoint-frequency 250"
     (tmp_path / "runs" / NAME).mkdir(parents=True)
-    run_script("maper_sac.py", tmp_path, "--env-id", "Pendulum-v1", "--seed", "1", "--total-timesteps", "150",
+    run_script("maper_sac.py", tmp_path, "--env-id", "Pendulum-v1", "--seed", "1", "--total-timesteps", "250",
                "--run-name", NAME, *run.MODES["per"].split(), *extra.split())
     result = sweep(tmp_path, extra=extra)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert f"{NAME}: resuming from {tmp_path}/runs/{NAME}/maper_sac.pt (step 150)" in result.stdout, result.stdout
+    assert f"{NAME}: resuming from {tmp_path}/runs/{NAME}/maper_sac.pt (step 250)" in result.stdout, result.stdout
 
