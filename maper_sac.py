@@ -17,14 +17,13 @@ from typing import Literal, Optional
 
 import gymnasium as gym
 import numpy as np
-import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
 import torch.nn as nn
 import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-import common.envs  # registers SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
+import common.envs  # registers PyBullet's *BulletEnv-v0 ids, SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
 from common import DynamicLossWeights, ReplayBuffer, checkpoint, lfiw, shaping
 from common.envs import real_next_obs
 from common.evaluation import evaluate_policy, log_evaluation
@@ -204,7 +203,7 @@ def check_args(args: Args):
 
 def make_env(env_id: str, render_mode: Optional[str] = None, noise_std: float = 0.0):
     def thunk():
-        env = gym.make(env_id, render_mode=render_mode)
+        env = common.envs.quiet(gym.make(env_id, render_mode=render_mode))  # no PyBullet lines on stdout
         return common.envs.NoisyTransitions(env, noise_std) if noise_std > 0 else env
 
     return thunk

@@ -10,11 +10,60 @@ start-up check of an env id and the true next observations of a vector env's ste
 - `SparseHumanoidBulletEnv-v0` (Appendix A.3): HumanoidBulletEnv-v0 whose reward is +1 at every 200th
   step of an episode while the robot has not fallen (that step does not end the episode by a fall),
   else 0; everything else, the 1000-step limit included, is HumanoidBulletEnv-v0's.
+
+Importing it also registers PyBullet's `*BulletEnv-v0` ids, without the line PyBullet's C code prints on import;
+`quiet(env)` keeps the two it prints at each env's first reset off stdout.
 """
+
+import contextlib
+import os
+import sys
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
+
+
+@contextlib.contextmanager
+def to_devnull(fd: int):
+    """File descriptor `fd` (1: stdout, 2: stderr, where C code writes) points at /dev/null for the block. PyBullet
+    prints "pybullet build time: ..." on stderr when imported and "argv[0]=" twice on stdout when an env connects to
+    its simulator (at the env's first reset): lines that would stand in a redirected run's logs before its own."""
+    (sys.stdout if fd == 1 else sys.stderr).flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+with to_devnull(2):  # an import error's traceback is printed after the block, on the real stderr
+    import pybullet  # noqa: F401  (prints its build time)
+    import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
+
+
+class QuietFirstReset(gym.Wrapper):
+    """`env` whose first reset, where a PyBullet env connects to its simulator, runs with stdout at /dev/null."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.connected = False
+
+    def reset(self, **kwargs):
+        if self.connected:
+            return self.env.reset(**kwargs)
+        with to_devnull(1):
+            result = self.env.reset(**kwargs)
+        self.connected = True
+        return result
+
+
+def quiet(env: gym.Env) -> gym.Env:
+    """A PyBullet env wrapped in QuietFirstReset; any other env as it is."""
+    return QuietFirstReset(env) if type(env.unwrapped).__module__.startswith("pybullet_envs") else env
 
 
 class SparsePendulum(PendulumEnv):
@@ -46,8 +95,6 @@ class SparseHumanoid(gym.Wrapper):
 
 
 def make_sparse_humanoid(**kwargs) -> gym.Env:
-    import pybullet_envs_gymnasium  # noqa: F401  (registers HumanoidBulletEnv-v0)
-
     return SparseHumanoid(gym.make("HumanoidBulletEnv-v0", **kwargs))
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import common.envs
-from helpers import run_script
+from helpers import SMOKE, run_script
 
 
 def pendulum_rewards(start_angle: float, torques) -> list:
@@ -119,3 +119,16 @@ def test_the_scripts_run_the_sparse_noisy_and_hardcore_envs(tmp_path, script, en
 def test_a_negative_noise_std_is_refused_at_start_up(tmp_path, script):
     result = run_script(script, tmp_path, "--env-id", "Pendulum-v1", *FLAGS, "--env-noise-std", "-0.1", check=False)
     assert result.returncode != 0 and "--env-noise-std must be >= 0" in result.stderr
+
+
+def test_pybullet_prints_nothing_into_a_redirected_runs_output(tmp_path):
+    """PyBullet's C code prints its build time on stderr at import and two "argv[0]=" lines on stdout at each env's
+    first reset (the training env's and the evaluation env's): a run redirected to files has none of them."""
+    flags = [f if f != "Pendulum-v1" else "HopperBulletEnv-v0" for f in SMOKE]
+    flags[flags.index("--total-timesteps") + 1] = "300"
+    result = run_script("maper_td3.py", tmp_path, *flags)
+    assert "argv[0]=" not in result.stdout + result.stderr and "pybullet build time" not in result.stderr
+    bare = gym.make("HopperBulletEnv-v0")
+    assert common.envs.quiet(bare) is not bare and isinstance(common.envs.quiet(bare), common.envs.QuietFirstReset)
+    pendulum = gym.make("Pendulum-v1")
+    assert common.envs.quiet(pendulum) is pendulum  # only PyBullet envs are wrapped
