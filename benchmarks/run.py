@@ -307,8 +307,19 @@ def environment(packages: tuple = PACKAGES, gpu: bool = True) -> dict:
 
     cuda = torch.cuda.is_available()
     return dict(python=platform.python_version(), packages={name: installed(name) for name in packages},
-                host=socket.gethostname(), platform=platform.platform(), cpus=os.cpu_count(),
+                host=socket.gethostname(), platform=platform.platform(), cpus=os.cpu_count(), cpu_model=cpu_model(),
                 device=torch.cuda.get_device_name(0) if cuda and gpu else "cpu")
+
+
+def cpu_model() -> str:
+    """The CPU's name and family/model numbers from /proc/cpuinfo ("AMD EPYC (family 23, model 1)"), or what
+    platform knows elsewhere: machines of one name differ (a run's speed by up to 2.5x, its floats in the last bits)."""
+    try:
+        info = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text().splitlines()[:30] if ":" in line)
+    except OSError:
+        return platform.processor() or "unknown"
+    info = {k.strip(): v.strip() for k, v in info.items()}
+    return f"{info.get('model name', 'unknown')} (family {info.get('cpu family', '?')}, model {info.get('model', '?')})"
 
 
 # the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone
