@@ -1,19 +1,23 @@
-"""Issue 42's report: plain MBPO, MBPO + MaPER and plain SAC on Hopper-v5 beside MBPO's published curve.
+"""The MBPO check's report (docs/reproducing.md): plain MBPO, MBPO + MaPER and plain SAC on Hopper-v5 beside MBPO's published curve, at a
+budget that one 3-hour work period can finish (30k env steps here; 60k on a machine that keeps a process 4-6 h):
 
-From the records of benchmarks/run.py (only runs of exit code 0 count): the evaluation return of every seed at
-20k, 30k, 40k, 50k and 60k env steps with each mode's mean and std (ddof 0) over seeds, the mean evaluation return
-(the mean of a run's evaluations), what a run cost, the base criterion, and a figure of every mode's mean curve with
-its 95% interval over seeds (rliable's bootstrap) and the published points marked:
+  python benchmarks/mbpo_hopper.py --budget 30000 --mbpo benchmarks/results/mbpo_hopper30k \
+      --sac benchmarks/results/sac_hopper30k --out benchmarks/results/mbpo_hopper30k/report.md
 
-  python benchmarks/mbpo_hopper.py --mbpo benchmarks/results/mbpo_hopper60k --sac benchmarks/results/sac_hopper60k \
-      --out benchmarks/results/mbpo_hopper60k/report.md
+From the records of benchmarks/run.py (only runs of exit code 0 that reached the budget count), per seed at
+each published step up to the budget: the evaluation return, the episode length and the forward distance (a
+Hopper that stands still for 1,000 steps scores ~1,000 without moving), each mode's mean and std (ddof 0) over
+seeds, what a run cost (its wall-clock and, for MBPO, the minutes of an epoch's model training, rollouts and
+SAC updates), the criterion, and a figure of every mode's mean curve with its 95% interval over seeds
+(rliable's bootstrap) and the published points with their std.
 
-Writes --out (markdown, also printed) and curves.png beside it. The published curve is MBPO's official one on
-Hopper-v2 (the official TensorFlow code's mean curve as plotted in Xingyu-Lin/mbpo_pytorch, results/hopper.png),
-read off the plot to about ± 200: ~500 at 20k, 700 at 30k, 1,000 at 40k, 1,800 at 50k, 2,700 at
-60k; its band at 50k about 1,000-2,500. The criterion (issue 42): plain MBPO's mean over seeds at 50k within that
-band or above it, at 60k at the published point's level or above (no band was read off there), and above our
-SAC's mean at both steps.
+The published curve is MBPO's official one on Hopper-v2: the authors' TensorFlow mean ± std over seeds, from their
+released results as plotted in Xingyu-Lin/mbpo_pytorch (results/hopper.png), read off the plot's pixels to about
+± 20. The criterion: plain MBPO's mean over seeds of its mean evaluation return over the evaluations from 20k to
+the budget is at least 550 (the published 20k point, the window's lowest), and above plain SAC's over the same
+evaluation steps, with the hoppers moving forward (a mean forward distance of at least 0.5 m at those evaluations).
+
+Writes --out (markdown, also printed) and curves.png beside it.
 """
 
 import argparse
@@ -23,99 +27,151 @@ from pathlib import Path
 import cells
 import numpy as np
 
-PUBLISHED = {20_000: 500, 30_000: 700, 40_000: 1_000, 50_000: 1_800, 60_000: 2_700}  # MBPO, Hopper-v2, read off
-BAND_50K = (1_000, 2_500)  # the published band at 50k, read off the same plot
-READ_OFF = 200  # the reading's own error, about ± 200
+PUBLISHED = {10_000: (360, 150), 15_000: (480, 180), 20_000: (550, 195), 25_000: (610, 170), 30_000: (710, 150),
+             40_000: (920, 305), 50_000: (1_770, 770), 60_000: (2_660, None)}  # MBPO, Hopper-v2: (mean, std or None)
+WINDOW_START = 20_000  # the criterion's window: the evaluations from here to the budget
+GOOD = 550  # the published mean at 20k, the lowest in the window
+FORWARD_MIN = 0.5  # metres: a hopper that moves at all goes further in an episode than this
 MODES = {("maper_mbpo.py", "uniform"): "MBPO", ("maper_mbpo.py", "maper"): "MBPO + MaPER",
          ("maper_sac.py", "uniform"): "SAC"}
+PARTS = ["model_training", "rollouts", "sac_updates"]  # maper_mbpo.py's time/{part}_s, one value per epoch
 
 
-def load(*folders: Path) -> dict:
-    """{label: {seed: record}} of the finished Hopper-v5 runs in the folders' records/, labelled by MODES."""
-    runs = {}
+def load(budget: int, *folders: Path) -> tuple:
+    """({label: {seed: record}} of the finished Hopper-v5 runs in the folders' records/ that reached `budget`,
+    labelled by MODES; [names of the finished runs that stopped short of it])."""
+    runs, short = {}, []
     for path in [p for folder in folders for p in sorted((folder / "records").glob("*.json"))]:
         record = json.loads(path.read_text())
         script = next((s for s, _ in MODES if s in record.get("command", "")), None)
         label = MODES.get((script, record.get("mode")))
         if record.get("returncode") != 0 or label is None or record.get("env_id") != "Hopper-v5":
             continue
+        if not record["curve"] or record["curve"][-1][0] < budget:
+            short.append(f"{label} seed {record['seed']} ({path})")
+            continue
         seeds = runs.setdefault(label, {})
         if int(record["seed"]) in seeds:
             raise SystemExit(f"mbpo_hopper.py: error: {label} seed {record['seed']} has two records (the second: {path})")
         seeds[int(record["seed"])] = record
-    return {label: runs[label] for label in MODES.values() if label in runs}
+    return {label: runs[label] for label in MODES.values() if label in runs}, short
 
 
-def at(curve: list, step: int) -> float:
-    """The evaluation at `step` (nan when the run has none there)."""
-    return next((float(r) for s, r in curve if s == step), float("nan"))
+def at(series: list, step: int) -> float:
+    """The value at `step` of a [(step, value), ...] series (nan when it has none there)."""
+    return next((float(v) for s, v in series if s == step), float("nan"))
 
 
-def verdict(runs: dict) -> list:
-    """The criterion's lines: plain MBPO at 50k and 60k against the published curve and against our SAC."""
+def window_steps(runs: dict, budget: int) -> list:
+    """The evaluation steps from WINDOW_START to the budget that every run of every mode has."""
+    sets = [{s for s, _ in r["curve"] if WINDOW_START <= s <= budget} for seeds in runs.values() for r in seeds.values()]
+    return sorted(set.intersection(*sets)) if sets else []
+
+
+def window_mean(series: list, steps: list) -> float:
+    return float(np.mean([at(series, s) for s in steps])) if steps else float("nan")
+
+
+def verdict(runs: dict, budget: int) -> list:
+    """The criterion's lines: plain MBPO's mean evaluation return over the window against 550 and our SAC's, and
+    its forward distance."""
     if "MBPO" not in runs:
-        return ["criterion: no finished plain MBPO run yet"]
-    lines = []
-    for step in (50_000, 60_000):
-        mbpo = np.mean([at(r["curve"], step) for r in runs["MBPO"].values()])
-        sac = np.mean([at(r["curve"], step) for r in runs["SAC"].values()]) if "SAC" in runs else float("nan")
-        low = BAND_50K[0] if step == 50_000 else PUBLISHED[step] - READ_OFF
-        published = (f"the published band {BAND_50K[0]:,}-{BAND_50K[1]:,}" if step == 50_000
-                     else f"the published {PUBLISHED[step]:,} less the reading's {READ_OFF}")
-        lines.append(f"criterion at {step // 1000}k: MBPO's mean {mbpo:,.0f} ({len(runs['MBPO'])} seeds) is "
-                     f"{'at or above' if mbpo >= low else 'BELOW'} {published}, and "
-                     f"{'above' if mbpo > sac else 'NOT above'} our SAC's {sac:,.0f}")
-    return lines
+        return ["criterion: no finished plain MBPO run at this budget yet"]
+    steps = window_steps(runs, budget)
+    mean = lambda label, key: float(np.mean([window_mean(r.get(key, []), steps) for r in runs[label].values()]))  # noqa: E731
+    mbpo, forward = mean("MBPO", "curve"), mean("MBPO", "eval_forward")
+    sac = mean("SAC", "curve") if "SAC" in runs else float("nan")
+    where = f"over the {len(steps)} evaluations {steps[0] // 1000}k-{steps[-1] // 1000}k that every run has"
+    lines = [f"criterion ({where}): MBPO's mean evaluation return {mbpo:,.0f} ({len(runs['MBPO'])} seeds) is "
+             f"{'at or above' if mbpo >= GOOD else 'BELOW'} {GOOD} (the published 20k point)",
+             f"- and {'above' if mbpo > sac else 'NOT above'} our SAC's {sac:,.0f} "
+             f"({len(runs.get('SAC', {}))} seeds)",
+             f"- its hoppers' mean forward distance there: "
+             + (f"{forward:.2f} m, {'at least' if forward >= FORWARD_MIN else 'BELOW'} {FORWARD_MIN} m"
+                if np.isfinite(forward) else "not in the records (run before evaluations logged it)")]
+    met = mbpo >= GOOD and mbpo > sac and np.isfinite(forward) and forward >= FORWARD_MIN
+    return lines + [f"criterion {'MET' if met else 'NOT MET'}"]
 
 
-def figure(runs: dict, path: Path) -> None:
-    """cells.py's curves (each mode's mean and 95% interval over seeds), the published points marked on them."""
-    fig = cells.figure([("Hopper-v5", {label: {seed: r["curve"] for seed, r in seeds.items()}
+def epoch_minutes(record: dict) -> str:
+    """'model training / rollouts / SAC updates / total' minutes of a training epoch (the mean over the epochs that
+    trained), from the record's time/ series; '-' when the record has none (SAC, or a record made before them)."""
+    series = [dict(map(tuple, record.get("timing", {}).get(f"time/{part}_s", []))) for part in PARTS]
+    epochs = [s for s in series[2] if series[2][s] > 0]  # epochs of random steps only make no SAC updates
+    if not epochs:
+        return "- | - | - | -"
+    minutes = [np.mean([part.get(s, np.nan) for s in epochs]) / 60 for part in series]
+    return " | ".join(f"{m:.1f}" for m in [*minutes, sum(minutes)])
+
+
+def figure(runs: dict, budget: int, path: Path) -> None:
+    """cells.py's curves (each mode's mean and 95% interval over seeds) to the budget, the published points marked."""
+    fig = cells.figure([("Hopper-v5", {label: {seed: [p for p in r["curve"] if p[0] <= budget] for seed, r in seeds.items()}
                                        for label, seeds in runs.items()})])
     ax = fig.axes[0]
-    ax.plot(list(PUBLISHED), list(PUBLISHED.values()), "k*", markersize=9, label="MBPO, published (Hopper-v2)")
-    ax.errorbar([50_000], [PUBLISHED[50_000]], yerr=[[PUBLISHED[50_000] - BAND_50K[0]], [BAND_50K[1] - PUBLISHED[50_000]]],
-                fmt="none", ecolor="k", capsize=4)
+    shown = {s: v for s, v in PUBLISHED.items() if s <= budget}
+    ax.errorbar(list(shown), [m for m, _ in shown.values()], yerr=[s or 0 for _, s in shown.values()], fmt="k*",
+                markersize=9, capsize=4, label="MBPO, published (Hopper-v2, ± std)")
     ax.legend(fontsize=8)
     cells.save(fig, path)
 
 
-def report(runs: dict, out: Path) -> str:
-    steps = list(PUBLISHED)
-    lines = ["| mode | seed | " + " | ".join(f"{s // 1000}k" for s in steps) + " | mean evaluation return | "
-             "run, min | per 1,000 steps, min | resumed from |", "|---" * (len(steps) + 6) + "|"]
+def table(runs: dict, steps: list, cell, digits: int = 0, extra_header: str = "", extra=None) -> list:
+    """A markdown table: a row per (mode, seed) of `cell(record, step)` at each step (`digits` decimals), then each
+    mode's mean ± std; `extra(record)` fills the row's last columns, named by `extra_header`."""
+    lines = ["| mode | seed | " + " | ".join(f"{s // 1000}k" for s in steps) + f" |{extra_header}",
+             "|---" * (len(steps) + 2 + extra_header.count("|")) + "|"]
     for label, seeds in runs.items():
-        table = {seed: [at(r["curve"], s) for s in steps] for seed, r in sorted(seeds.items())}
-        _, means = cells.scores({seed: r["curve"] for seed, r in seeds.items()})  # each run's mean evaluation
-        for seed, r in sorted(seeds.items()):
-            wall = r.get("run_wall_s") or r.get("wall_s")  # run_wall_s: the whole run, over its attempts
-            total = int(r["curve"][-1][0])
-            lines.append(f"| {label} | {seed} | " + " | ".join(f"{v:,.0f}" for v in table[seed]) + f" | {means[seed]:,.0f} | "
-                         f"{wall / 60:.0f} | {wall / 60 / (total / 1000):.1f} | {r.get('resumed_from') or '-'} |")
-        values = np.array(list(table.values()))
-        lines.append(f"| {label}, mean ± std | | " + " | ".join(f"{m:,.0f} ± {s:,.0f}" for m, s in
-                                                          zip(values.mean(0), values.std(0))) +
-                     f" | {np.mean(list(means.values())):,.0f} ± {np.std(list(means.values())):,.0f} | | | |")
-    lines.append("| MBPO, published (Hopper-v2) | | " + " | ".join(f"~{v:,}" for v in PUBLISHED.values()) + " | | | | |")
-    lines += ["", *verdict(runs), "", "(± is the standard deviation over seeds, ddof 0; a resumed run is another "
-              "sample of its seed from the resume on, docs/usage.md.)"]
+        values = np.array([[cell(r, s) for s in steps] for _, r in sorted(seeds.items())])
+        for (seed, r), row in zip(sorted(seeds.items()), values):
+            lines.append(f"| {label} | {seed} | " + " | ".join(f"{v:,.{digits}f}" for v in row)
+                         + (f" | {extra(r)} |" if extra else " |"))
+        lines.append(f"| {label}, mean ± std | | " + " | ".join(
+            f"{m:,.{digits}f} ± {d:,.{digits}f}" for m, d in zip(values.mean(0), values.std(0)))
+            + (" |" + " |" * extra_header.count("|") if extra else " |"))
+    return lines
+
+
+def report(runs: dict, short: list, budget: int, out: Path) -> str:
+    steps = sorted({s for s in PUBLISHED if s <= budget} | {budget})
+    window = window_steps(runs, budget)
+    cost = lambda r: (f"{window_mean(r['curve'], window):,.0f} | {(r.get('run_wall_s') or r['wall_s']) / 60:.0f} | "  # noqa: E731
+                      f"{epoch_minutes(r)}")
+    lines = [f"Evaluation return (10 deterministic episodes) at the published steps; the mean over the window "
+             f"{WINDOW_START // 1000}k-{budget // 1000}k; the run's wall-clock; an MBPO epoch's minutes by part:", "",
+             *table(runs, steps, lambda r, s: at(r["curve"], s), 0,
+                    " mean, window | run, min | model training, min | rollouts, min | SAC updates, min | epoch, min |", cost),
+             "| MBPO, published (Hopper-v2) | | " + " | ".join(
+                 f"{PUBLISHED[s][0]:,}" + (f" ± {PUBLISHED[s][1]}" if PUBLISHED[s][1] else "") if s in PUBLISHED else "n/a"
+                 for s in steps) + " | | | | | | |",
+             "", "Episode length (steps; 1,000 is the time limit):", "",
+             *table(runs, steps, lambda r, s: at(r.get("eval_lengths", []), s)),
+             "", "Forward distance (m; x at the episode's end minus at its start):", "",
+             *table(runs, steps, lambda r, s: at(r.get("eval_forward", []), s), 2),
+             "", *verdict(runs, budget), "",
+             "(± is the standard deviation over seeds, ddof 0; nan: the record has no value there. Only finished runs "
+             f"that reached {budget:,} steps count" + (f"; stopped short: {', '.join(short)}" if short else "") + ".)"]
     if runs:
-        figure(runs, out.with_name("curves.png"))
+        figure(runs, budget, out.with_name("curves.png"))
         lines += ["", "![Hopper-v5](curves.png)"]
     return "\n".join(lines) + "\n"
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--budget", type=int, default=30_000, help="env steps every counted run reached (from 20,000)")
     parser.add_argument("--mbpo", type=Path, required=True, help="run.py's --out of the MBPO runs")
     parser.add_argument("--sac", type=Path, required=True, help="run.py's --out of the plain SAC runs")
     parser.add_argument("--out", type=Path, required=True, help="the markdown report (curves.png beside it)")
     args = parser.parse_args()
+    if args.budget < WINDOW_START:
+        parser.error(f"--budget must be at least {WINDOW_START:,} (the criterion's window starts there)")
     missing = [str(f) for f in (args.mbpo, args.sac) if not (f / "records").is_dir()]
     if missing:
         parser.error(f"no records/ in {missing}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    text = report(load(args.mbpo, args.sac), args.out)
+    if not args.out.parent.is_dir():
+        parser.error(f"--out {args.out}: the folder {args.out.parent} does not exist")
+    text = report(*load(args.budget, args.mbpo, args.sac), args.budget, args.out)
     args.out.write_text(text)
     print(text, end="")
 

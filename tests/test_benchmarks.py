@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from importlib.metadata import version
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,7 +90,11 @@ def test_a_sweep_issued_again_runs_only_what_is_missing(tmp_path):
     assert "losses/qf_loss" in record["learning"] and "eval/episodic_return" not in record["learning"]
     assert "eval/q_estimate" in record["learning"] and "eval/discounted_return" in record["learning"]  # Figure 1(c)
     assert all(0 < len(series) <= 100 for series in record["learning"].values())
-    # provenance, beside the run's logs and in its record
+    assert record["timing"] == {}  # SAC logs no time/* series (MBPO's records keep theirs)
+    # provenance, beside the run's logs and in its record; the CPU as /proc/cpuinfo names it, by hand
+    cpuinfo = Path("/proc/cpuinfo").read_text()
+    name = next(line.split(":", 1)[1].strip() for line in cpuinfo.splitlines() if line.startswith("model name"))
+    assert record["cpu_model"].startswith(f"{name} (family ")
     provenance = json.loads((tmp_path / "runs" / "Pendulum-v1__uniform__1" / "run.json").read_text())
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     assert provenance["commit"] == record["commit"] == head and isinstance(provenance["dirty"], bool)
@@ -178,6 +183,15 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert (tmp_path / "figure1.md").read_text().splitlines() == rows
+    # the figure's title: the algorithm from a record's command, the env from the records and run folders, the seeds read
+    import figure1
+
+    runs = figure1.read_records(tmp_path)
+    assert figure1.title(tmp_path, runs) == "Figure 1: runs on Env-v0, a 2 seeds, b 2 seeds, c 2 seeds"
+    record = json.loads((tmp_path / "records" / "Env-v0__a__1.json").read_text())
+    record.update(env_id="Env-v0", command="python /x/maper_sac.py --seed 1")
+    (tmp_path / "records" / "Env-v0__a__1.json").write_text(json.dumps(record))
+    assert figure1.title(tmp_path, {"a": runs["a"][:1]}) == "Figure 1: SAC on Env-v0, a 1 seed"
 
 
 def results_without_timings(out) -> list:
@@ -577,41 +591,86 @@ def test_the_priority_spread_reads_a_runs_checkpoint_and_skips_uniform_replay(tm
 def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_whether_the_criterion_holds(tmp_path):
     import mbpo_hopper
 
-    def record(folder, script, mode, seed, values, returncode=0, env_id="Hopper-v5"):
+    steps = range(10_000, 35_000, 5_000)
+
+    def record(folder, script, mode, seed, values, forward=(0.0,) * 5, returncode=0, env_id="Hopper-v5", timing=None):
         (tmp_path / folder / "records").mkdir(parents=True, exist_ok=True)
-        curve = [[step, value] for step, value in zip(range(10_000, 70_000, 10_000), values)]
-        run = dict(env_id=env_id, mode=mode, seed=seed, returncode=returncode, curve=curve, wall_s=600.0,
+        run = dict(env_id=env_id, mode=mode, seed=seed, returncode=returncode, wall_s=600.0, run_wall_s=1200.0,
+                   curve=[[s, v] for s, v in zip(steps, values)], eval_lengths=[[s, 1000.0] for s in steps],
+                   eval_forward=[[s, f] for s, f in zip(steps, forward)], timing=timing or {},
                    command=f"python /somewhere/{script} --seed {seed}")
         (tmp_path / folder / "records" / f"{env_id}__{mode}__{seed}.json").write_text(json.dumps(run))
 
-    record("mbpo", "maper_mbpo.py", "uniform", 1, [100, 400, 800, 1200, 1000, 2400])
-    record("mbpo", "maper_mbpo.py", "uniform", 2, [100, 600, 600, 800, 2000, 3000])
-    record("mbpo", "maper_mbpo.py", "uniform", 3, [0, 0, 0, 0, 0, 0], returncode=143)  # not finished: not counted
-    record("mbpo", "maper_mbpo.py", "maper", 1, [100, 200, 300, 400, 500, 600])
-    record("sac", "maper_sac.py", "uniform", 1, [50, 300, 400, 500, 600, 700])
-    record("sac", "maper_sac.py", "uniform", 2, [50, 300, 400, 500, 600, 700], env_id="Pendulum-v1")  # another env
-    runs = mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac")
+    epochs = lambda *seconds: [[5000 + 1000 * i, s] for i, s in enumerate(seconds)]  # noqa: E731
+    record("mbpo", "maper_mbpo.py", "uniform", 1, [100, 300, 500, 600, 700], forward=[0, 0, 1, 2, 3],
+           timing={"time/model_training_s": epochs(0, 60, 120), "time/rollouts_s": epochs(0, 30, 30),
+                   "time/sac_updates_s": epochs(0, 120, 240)})
+    record("mbpo", "maper_mbpo.py", "uniform", 2, [100, 300, 600, 700, 800], forward=[0, 0, 2, 3, 4])
+    record("mbpo", "maper_mbpo.py", "uniform", 3, [0] * 5, returncode=143)  # not finished: not counted
+    record("mbpo", "maper_mbpo.py", "maper", 1, [100, 200, 300, 400, 500])
+    record("sac", "maper_sac.py", "uniform", 1, [50, 100, 200, 300, 400])
+    record("sac", "maper_sac.py", "uniform", 2, [50, 100, 200, 300, 400], env_id="Pendulum-v1")  # another env
+    runs, short = mbpo_hopper.load(30_000, tmp_path / "mbpo", tmp_path / "sac")
     assert {label: sorted(seeds) for label, seeds in runs.items()} == {"MBPO": [1, 2], "MBPO + MaPER": [1], "SAC": [1]}
-    text = mbpo_hopper.report(runs, tmp_path / "report.md")
-    rows = {tuple(c.strip() for c in line.split("|")[1:3]): [c.strip() for c in line.split("|")[3:9]]
-            for line in text.splitlines() if line.startswith("| M") or line.startswith("| S")}
-    # 20k-60k, then the mean of all six evaluations; the mean ± std (ddof 0) over seeds 1 and 2 by hand
-    assert rows[("MBPO", "1")] == ["400", "800", "1,200", "1,000", "2,400", "983"]
-    assert rows[("MBPO, mean ± std", "")] == ["500 ± 100", "700 ± 100", "1,000 ± 200", "1,500 ± 500", "2,700 ± 300",
-                                             "1,083 ± 100"]
-    assert rows[("SAC", "1")][:5] == ["300", "400", "500", "600", "700"]
-    # 50k: 1,500 in the band 1,000-2,500, above SAC's 600; 60k: 2,700 at the published 2,700, above SAC's 700
-    assert "criterion at 50k: MBPO's mean 1,500 (2 seeds) is at or above the published band" in text
-    assert "and above our SAC's 600" in text
-    assert "criterion at 60k: MBPO's mean 2,700 (2 seeds) is at or above the published 2,700" in text
+    assert short == []
+    text = mbpo_hopper.report(runs, short, 30_000, tmp_path / "report.md")
+    tables = text.split("\n\n")
+    rows = lambda table: {tuple(c.strip() for c in line.split("|")[1:3]): [c.strip() for c in line.split("|")[3:-1]]  # noqa: E731
+                          for line in table.splitlines() if line.startswith(("| M", "| S"))}
+    returns, lengths, forward = rows(tables[1]), rows(tables[3]), rows(tables[5])
+    # 10k-30k; the window 20k-30k's mean (500, 600, 700: 600); 1,200 s; the two training epochs' means by part
+    assert returns[("MBPO", "1")] == ["100", "300", "500", "600", "700", "600", "20", "1.5", "0.5", "3.0", "5.0"]
+    assert returns[("MBPO", "2")][5:7] == ["700", "20"] and returns[("MBPO", "2")][7:] == ["-"] * 4
+    assert returns[("MBPO, mean ± std", "")] == ["100 ± 0", "300 ± 0", "550 ± 50", "650 ± 50", "750 ± 50"] + [""] * 6
+    assert returns[("MBPO, published (Hopper-v2)", "")][:5] == ["360 ± 150", "480 ± 180", "550 ± 195", "610 ± 170",
+                                                               "710 ± 150"]
+    assert lengths[("SAC", "1")] == ["1,000"] * 5
+    assert forward[("MBPO", "1")] == ["0.00", "0.00", "1.00", "2.00", "3.00"]
+    assert forward[("MBPO, mean ± std", "")][2:] == ["1.50 ± 0.50", "2.50 ± 0.50", "3.50 ± 0.50"]
+    # MBPO's window: (600 + 700) / 2 = 650 >= 550, above SAC's (200 + 300 + 400) / 3 = 300; forward (2 + 3) / 2
+    assert "criterion (over the 3 evaluations 20k-30k that every run has): MBPO's mean evaluation return 650 (2 seeds) " \
+           "is at or above 550" in text
+    assert "- and above our SAC's 300 (1 seeds)" in text and "forward distance there: 2.50 m, at least 0.5 m" in text
+    assert "criterion MET" in text
     assert (tmp_path / "curves.png").exists()
-    record("mbpo", "maper_mbpo.py", "uniform", 3, [0, 0, 0, 0, 900, 1000])  # now finished, and low
-    text = mbpo_hopper.report(mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac"), tmp_path / "report.md")
-    assert "criterion at 50k: MBPO's mean 1,300 (3 seeds) is at or above" in text
-    assert "criterion at 60k: MBPO's mean 2,133 (3 seeds) is BELOW the published 2,700" in text
-    record("sac", "maper_mbpo.py", "uniform", 1, [0] * 6)  # the same run in two folders: refused
+    # a third seed that scores by standing still: the mean return still passes, the forward distance does not
+    record("mbpo", "maper_mbpo.py", "uniform", 3, [1000] * 5, forward=[0.01] * 5)
+    record("mbpo", "maper_mbpo.py", "uniform", 4, [900] * 4)  # finished short of the budget: named, not counted
+    runs, short = mbpo_hopper.load(30_000, tmp_path / "mbpo", tmp_path / "sac")
+    assert short == [f"MBPO seed 4 ({tmp_path / 'mbpo' / 'records' / 'Hopper-v5__uniform__4.json'})"]
+    text = mbpo_hopper.report(runs, short, 30_000, tmp_path / "report.md")
+    assert "return 767 (3 seeds) is at or above 550" in text  # (600 + 700 + 1000) / 3
+    assert "forward distance there: 1.67 m" in text  # (2 + 3 + 0.01) / 3
+    assert "criterion MET" in text and "stopped short: MBPO seed 4" in text
+    record("mbpo", "maper_mbpo.py", "uniform", 1, [1000] * 5, forward=[0.0] * 5)
+    record("mbpo", "maper_mbpo.py", "uniform", 2, [1000] * 5, forward=[0.1] * 5)
+    text = mbpo_hopper.report(*mbpo_hopper.load(30_000, tmp_path / "mbpo", tmp_path / "sac"), 30_000, tmp_path / "r.md")
+    assert "forward distance there: 0.04 m, BELOW 0.5 m" in text and "criterion NOT MET" in text
+    # at a budget of 25k the window is 20k-25k
+    text = mbpo_hopper.report(*mbpo_hopper.load(25_000, tmp_path / "mbpo", tmp_path / "sac"), 25_000, tmp_path / "r.md")
+    assert "over the 2 evaluations 20k-25k" in text and "our SAC's 250" in text
+    record("sac", "maper_mbpo.py", "uniform", 1, [0] * 5)  # the same run in two folders: refused
     with pytest.raises(SystemExit, match="MBPO seed 1 has two records"):
-        mbpo_hopper.load(tmp_path / "mbpo", tmp_path / "sac")
+        mbpo_hopper.load(30_000, tmp_path / "mbpo", tmp_path / "sac")
+
+
+def test_mbpo_epoch_time_reads_the_records_timing_and_says_in_one_line_when_there_is_none(tmp_path):
+    (tmp_path / "records").mkdir()
+    timing = {"time/model_training_s": [[5000, 0.0], [6000, 60.0]], "time/rollouts_s": [[5000, 0.0], [6000, 5.5]],
+              "time/sac_updates_s": [[5000, 0.0], [6000, 200.0]], "charts/gradient_steps_per_second": [[6000, 100.0]]}
+    (tmp_path / "records" / "Hopper-v5__uniform__1.json").write_text(json.dumps(dict(timing=timing)))
+    script = [sys.executable, str(ROOT / "benchmarks" / "mbpo_epoch_time.py"), "--results", str(tmp_path)]
+    done = subprocess.run(script, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    # the random-steps epoch (no SAC updates) left out; the total 60 + 5.5 + 200
+    assert done.stdout.splitlines()[-1] == "| Hopper-v5__uniform__1 | 5 (6000) | 60.0 | 5.5 | 200.0 | 265.5 | 100.0 |"
+    assert len(done.stdout.splitlines()) == 5
+    (tmp_path / "records" / "Hopper-v5__uniform__1.json").write_text(json.dumps(dict(curve=[])))  # a record before timing
+    done = subprocess.run(script, capture_output=True, text=True)
+    assert done.returncode == 1 and done.stdout == ""
+    assert done.stderr.strip().splitlines() == [f"mbpo_epoch_time.py: error: {tmp_path} has no MBPO run's time/* series: "
+                                               "neither records/ whose records keep `timing` (run.py writes it since the "
+                                               "Hopper 30k check) nor runs/ with TensorBoard logs"]
 
 
 def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split(tmp_path):
@@ -637,3 +696,25 @@ def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split
     # each late step's mean over the runs: at 100, sb3 (950 + 900) / 2, uniform (100 + 900) / 2
     assert "| 100 | 925 (0/2) | 500 (0/2) |" in text
     assert late_lows.upper_tail(10, 5, 5, 4) == pytest.approx(26 / 252)  # the base check's 4 of 5 runs against 1 of 5
+
+
+@pytest.mark.parametrize("tool, flags", [("common_share.py", ["--repeats", "2"]),
+                                         ("gradient_step.py", ["--script", "maper_sac.py", "--rounds", "1", "--steps", "1"])])
+def test_the_step_timers_take_a_buffer_of_fewer_than_10000_transitions_and_refuse_one_smaller_than_a_batch(tool, flags):
+    path = str(ROOT / "benchmarks" / "diagnostics" / tool)
+    done = subprocess.run([sys.executable, path, *flags, "--stored", "5000"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "5000 stored" in done.stdout if tool == "common_share.py" else "ms" in done.stdout
+    refused = subprocess.run([sys.executable, path, *flags, "--stored", "100"], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr
+    assert refused.stderr.strip().splitlines()[-1].endswith(
+        "--stored must be from --batch-size (256) to the buffer's 1,000,000, got 100")
+
+
+def test_cells_refuses_an_out_in_a_folder_that_does_not_exist(tmp_path):
+    (tmp_path / "cell" / "records").mkdir(parents=True)
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "cells.py"), "--cells", str(tmp_path / "cell"),
+                           "--out", str(tmp_path / "missing" / "cells.md")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines()[-1].endswith(f"--out {tmp_path}/missing/cells.md: the folder "
+                                                         f"{tmp_path}/missing does not exist")
