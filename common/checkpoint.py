@@ -407,7 +407,8 @@ def where_stopped(script: str, step: int, path, error_saved: bool = True) -> str
 def resolve_run(args, script: str) -> tuple:
     """The run `args` asks for, before anything runs: (the checkpoint to resume from, or None; the run name; the
     checkpoint's path, runs/{run}/{exp_name}.pt; whether this run writes checkpoints). A --resume that is not this
-    run's (another script, other algorithm flags, another --run-name) stops here with one line and exit code 1."""
+    run's (another script, other algorithm flags, another --run-name) stops here with one line and exit code 1. A run
+    that starts says so on stderr in one line (what runs, and where it writes), then, resumed, from where."""
     resumed = None
     if args.resume:
         try:
@@ -423,6 +424,8 @@ def resolve_run(args, script: str) -> tuple:
     if unwritable:
         raise SystemExit(f"{script}: error: cannot write the run's folder {Path('runs', run_name).absolute()} "
                          f"({unwritable}); start the run from a folder that can be written")
+    print(f"{script}: {args.env_id}, --replay {args.replay} --model-heads {args.model_heads}, seed {args.seed}, "
+          f"{args.total_timesteps:,} steps; logs in runs/{run_name}", file=sys.stderr, flush=True)  # a redirected run's first line
     if resumed:
         print(f"{script}: resuming run {run_name} from {args.resume} at step {resumed['global_step']}",
               file=sys.stderr, flush=True)

@@ -208,13 +208,19 @@ def test_ctrl_c_during_the_imports_ends_in_one_line(tmp_path):
         "maper_sac.py: interrupted by Ctrl-C outside the training loop"], err
 
 
-def test_a_resumed_run_says_where_it_resumes(tmp_path):
-    run_script("maper_sac.py", tmp_path, *SMOKE, "--total-timesteps", "300", "--eval-episodes", "0", "--run-name", "r",
-               "--save-model")
+def test_a_run_starts_with_one_line_naming_what_runs_and_a_resumed_run_says_where_it_resumes(tmp_path):
+    """With stderr redirected (no progress bar), a run's first line says what runs and where it writes; a resumed
+    run's second line, from where it goes on."""
+    first = run_script("maper_sac.py", tmp_path, *SMOKE, "--total-timesteps", "300", "--eval-episodes", "0",
+                       "--run-name", "r", "--save-model")
+    assert first.stderr.splitlines()[0] == ("maper_sac.py: Pendulum-v1, --replay maper --model-heads both, seed 1, "
+                                            "300 steps; logs in runs/r")
     path = tmp_path / "runs" / "r" / "maper_sac.pt"
     result = run_script("maper_sac.py", tmp_path, *SMOKE, "--total-timesteps", "400", "--eval-episodes", "0",
                         "--resume", str(path))
-    assert f"maper_sac.py: resuming run r from {path} at step 300" in result.stderr.splitlines()
+    assert result.stderr.splitlines()[:2] == ["maper_sac.py: Pendulum-v1, --replay maper --model-heads both, seed 1, "
+                                              "400 steps; logs in runs/r",
+                                              f"maper_sac.py: resuming run r from {path} at step 300"]
 
 
 def test_a_reissued_sweep_says_it_resumes(tmp_path):
