@@ -29,6 +29,7 @@ import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ERRORS = {"losses/td_error": "TD", "losses/reward_error": "reward", "losses/transition_error": "transition"}
+ALGORITHMS = {"maper_sac.py": "SAC", "maper_td3.py": "TD3"}
 STYLES = {"losses/td_error": "-", "losses/reward_error": "--", "losses/transition_error": ":"}
 
 
@@ -59,6 +60,19 @@ def read_records(out: Path) -> dict:
         runs[record["mode"]].append({tag: (np.array([s for s, _ in points]), np.array([v for _, v in points], float))
                                      for tag, points in series.items() if points})
     return dict(runs)
+
+
+def title(out: Path, runs: dict) -> str:
+    """"Figure 1: SAC on HumanoidBulletEnv-v0, uniform 5 seeds, maper 5 seeds": the algorithm from the runs' commands
+    (their records, or their run.json), the env from the records or the run folders' names, the seeds as read."""
+    import json
+
+    records = [json.loads(p.read_text()) for p in sorted((out / "records").glob("*.json"))]
+    commands = [r.get("command", "") for r in records] + [p.read_text() for p in (out / "runs").glob("*/run.json")]
+    algorithms = sorted({name for c in commands for script, name in ALGORITHMS.items() if script in c})
+    envs = sorted({r["env_id"] for r in records if "env_id" in r} | {p.name.split("__")[0] for p in (out / "runs").glob("*__*__*")})
+    seeds = ", ".join(f"{mode} {len(seed_runs)} seed{'s' * (len(seed_runs) != 1)}" for mode, seed_runs in runs.items())
+    return f"Figure 1: {' and '.join(algorithms) or 'runs'} on {', '.join(envs) or out.name}, {seeds}"
 
 
 def smooth(values: np.ndarray, width: int) -> np.ndarray:
@@ -169,10 +183,11 @@ def main():
                 ax_c.fill_between(steps, low, high, color=color, alpha=0.15)
     ax_b.set(yscale="log", xlabel="environment steps", ylabel="mean squared error of the sampled batches",
              title="(b) errors of the sampled transitions")
-    ax_c.set(xlabel="environment steps", ylabel="at the evaluation episodes' start",
+    ax_c.set(xlabel="environment steps", ylabel="Q(s0, a0) and discounted return from s0",
              title="(c) Q estimate against the discounted return")
     for ax in (ax_b, ax_c):
         ax.legend(fontsize=7)
+    fig.suptitle(title(args.out, runs), fontsize=10)
     fig.tight_layout()
     fig.savefig(args.out / "figure1.png", dpi=120)
     lines = summary(runs, args.smooth, args.at, args.warmup)
