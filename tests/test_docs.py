@@ -158,10 +158,60 @@ def command_problems(doc, command: str) -> list:
     return problems
 
 
+# the flags whose values a tool reads as folders, and what such a folder of the repository must hold for it
+FOLDER_FLAGS = {"benchmarks/cells.py": {"--cells": ("records",)}, "benchmarks/aggregate.py": {"--results": ("records",)},
+                "benchmarks/mbpo_epoch_time.py": {"--results": ("records", "runs")},
+                "benchmarks/mbpo_hopper.py": {"--mbpo": ("records",), "--sac": ("records",)},
+                "benchmarks/figure1.py": {"--out": ("records", "runs")}}
+
+
+def values(tokens: list, flag: str) -> list:
+    """The values a command gives `flag` (those after it up to the next flag)."""
+    if flag not in tokens:
+        return []
+    found = []
+    for t in tokens[tokens.index(flag) + 1:]:
+        if t.startswith("--"):
+            break
+        found.append(t)
+    return found
+
+
+def path_problems(doc, command: str) -> list:
+    """What a shell would make of a documented command's paths: a glob expanded as bash expands it (from the
+    repository's root), and each value of a folder flag (FOLDER_FLAGS) that is in the repository must be a folder
+    holding what the tool reads (one of records/ or runs/; committed results hold records/ only). A folder not in the
+    repository is a sweep's output, named to be made: not checked. Also: an --out whose folder is missing where the
+    tool does not make it, and aggregate.py given several folders without --out."""
+    import glob
+
+    tokens = shlex.split(command.split(" #")[0])
+    script = next((t for t in tokens if t.endswith(".py")), None)
+    problems = []
+    for flag, needs in FOLDER_FLAGS.get(script, {}).items():
+        for value in values(tokens, flag):
+            paths = sorted(glob.glob(value, root_dir=ROOT)) if glob.has_magic(value) else [value]
+            if not paths:
+                problems.append(f"{doc.name}: `{command}`: {value} matches nothing")
+            for path in paths:
+                if (ROOT / path).exists() and not any((ROOT / path / need).is_dir() for need in needs):
+                    problems.append(f"{doc.name}: `{command}`: {flag} {path} is not a folder with "
+                                    f"{' or '.join(n + '/' for n in needs)}")
+    if script == "benchmarks/aggregate.py" and len(values(tokens, "--results")) > 1 and "--out" not in tokens:
+        problems.append(f"{doc.name}: `{command}`: several --results folders need --out")
+    out = values(tokens, "--out")
+    inputs_here = all((ROOT / v).exists() for flag in FOLDER_FLAGS.get(script, {}) for v in values(tokens, flag)
+                      if not glob.has_magic(v))  # else the command reads a sweep still to be run, and writes beside it
+    if script in ("benchmarks/cells.py", "benchmarks/mbpo_hopper.py") and out and inputs_here \
+            and not (ROOT / out[0]).parent.is_dir():
+        problems.append(f"{doc.name}: `{command}`: --out {out[0]}: no folder {Path(out[0]).parent}")
+    return problems
+
+
 def test_every_documented_command_names_a_script_and_flags_that_exist():
     commands = doc_commands()
     assert len(commands) >= 20  # README, usage, benchmarks, results, reproducing
-    problems = [p for doc, command in commands for p in command_problems(doc, command)]
+    problems = [p for doc, command in commands for p in command_problems(doc, command) + path_problems(doc, command)]
     assert not problems, "\n".join(problems)
 
 
@@ -215,3 +265,26 @@ def test_a_stale_command_or_a_missing_file_in_a_doc_is_caught(tmp_path):
     assert any("run.py has no mode maper-typo" in p for p in problems), problems
     assert len(problems) == 3, problems  # --env-id style flags that exist are not reported
     assert missing_files([doc]) == ["x.md: benchmarks/results/nothing_here/results.md", "x.md: gone.md"]
+
+
+def test_a_documented_glob_that_matches_files_or_a_folder_without_what_the_tool_reads_is_caught(tmp_path):
+    """The four commands that failed as written (a glob matching report files, several folders without --out, a
+    folder whose TensorBoard logs are not committed) are reported; the commands as the docs now give them are not."""
+    doc = tmp_path / "x.md"
+    doc.write_text("`python benchmarks/cells.py --cells benchmarks/results/cc150k/* --out benchmarks/results/cc150k/c.md`\n"
+                   "`python benchmarks/aggregate.py --results benchmarks/results/cc150k/* --cells --score final`\n"
+                   "`python benchmarks/aggregate.py --results fig4c_shared fig4c_separate`\n"
+                   "`python benchmarks/mbpo_epoch_time.py --results benchmarks/results/cc150k`\n"
+                   "`python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper --out benchmarks/nowhere/c.md`\n"
+                   "`python benchmarks/cells.py --cells benchmarks/results/cc150k/*/ --out benchmarks/results/cc150k/c.md`\n")
+    problems = [p for d, c in doc_commands([doc]) for p in path_problems(d, c)]
+    assert "x.md: `python benchmarks/cells.py --cells benchmarks/results/cc150k/* --out benchmarks/results/cc150k/c.md`: " \
+           "--cells benchmarks/results/cc150k/aggregate_final.md is not a folder with records/" in problems
+    assert any(p.startswith("x.md: `python benchmarks/aggregate.py --results benchmarks/results/cc150k/* --cells") and
+               p.endswith("--results benchmarks/results/cc150k/curves.png is not a folder with records/") for p in problems)
+    assert "x.md: `python benchmarks/aggregate.py --results fig4c_shared fig4c_separate`: several --results folders " \
+           "need --out" in problems
+    assert "x.md: `python benchmarks/mbpo_epoch_time.py --results benchmarks/results/cc150k`: --results " \
+           "benchmarks/results/cc150k is not a folder with records/ or runs/" in problems
+    assert any(p.endswith("--out benchmarks/nowhere/c.md: no folder benchmarks/nowhere") for p in problems)
+    assert not [p for p in problems if "cc150k/*/" in p]  # the folders alone: nothing wrong

@@ -38,14 +38,16 @@ def main():
     parser.add_argument("--repeats", type=int, default=2000)
     parser.add_argument("--batch-size", type=int, default=256, help="256 for SAC, 100 for TD3")
     args = parser.parse_args()
+    if not args.batch_size <= args.stored <= 1_000_000:
+        parser.error(f"--stored must be from --batch-size ({args.batch_size}) to the buffer's 1,000,000, got {args.stored}")
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     device = torch.device("cpu")
     buffers = {}
     for prioritized in (False, True):
         rb = ReplayBuffer(1_000_000, (44,), (17,), device, prioritized=prioritized, alpha=0.7, seed=0)
-        for _ in range(args.stored // 10_000):
-            n = 10_000
+        for start in range(0, args.stored, 10_000):  # in chunks of 10,000, the last one shorter
+            n = min(10_000, args.stored - start)
             rb.add(rng.standard_normal((n, 44)), rng.standard_normal((n, 44)), rng.uniform(-1, 1, (n, 17)),
                    rng.standard_normal(n), np.zeros(n))
         buffers[prioritized] = rb

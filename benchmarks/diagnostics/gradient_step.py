@@ -76,9 +76,10 @@ def make_agent(m, script: str, replay: str, heads: str, rb_seed: int, stored: in
     rng = np.random.default_rng(rb_seed)
     rb = m.common.ReplayBuffer(1_000_000, (OBS_DIM,), (ACTION_DIM,), torch.device("cpu"), prioritized=replay != "uniform",
                       alpha=0.7, seed=rb_seed)
-    for _ in range(stored // 10_000):
-        rb.add(rng.standard_normal((10_000, OBS_DIM)), rng.standard_normal((10_000, OBS_DIM)),
-               rng.uniform(-1, 1, (10_000, ACTION_DIM)), rng.standard_normal(10_000), np.zeros(10_000))
+    for start in range(0, stored, 10_000):  # in chunks of 10,000, the last one shorter
+        n = min(10_000, stored - start)
+        rb.add(rng.standard_normal((n, OBS_DIM)), rng.standard_normal((n, OBS_DIM)),
+               rng.uniform(-1, 1, (n, ACTION_DIM)), rng.standard_normal(n), np.zeros(n))
     agent["rb"] = rb
     k = 1 + 2 * (heads == "both")
     agent["xi"], agent["weights"] = torch.ones(k), m.common.DynamicLossWeights(k)
@@ -150,6 +151,8 @@ def main():
     parser.add_argument("--stored", type=int, default=200_000)
     parser.add_argument("--baseline", type=Path, default=None, help="a checkout whose script to time alongside")
     args = parser.parse_args()
+    if not args.batch_size <= args.stored <= 1_000_000:
+        parser.error(f"--stored must be from --batch-size ({args.batch_size}) to the buffer's 1,000,000, got {args.stored}")
     scripts = {"": load_script(args.script, ROOT)}
     if args.baseline is not None:
         scripts["baseline "] = load_script(args.script, args.baseline.resolve())
