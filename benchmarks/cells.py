@@ -140,6 +140,8 @@ def main():
     missing = [str(f) for f in args.cells if not (f / "records").is_dir()]
     if missing:
         parser.error(f"no records/ in {missing}")
+    if not args.out.parent.is_dir():
+        parser.error(f"--out {args.out}: the folder {args.out.parent} does not exist")
     text = report(args.cells, args.out)
     args.out.write_text(text)
     print(text)
