@@ -174,18 +174,6 @@ class StateCritic(torch.nn.Module):
         return self.q0 + 10 * obs[:, 0]
 
 
-@pytest.mark.parametrize("script", [*SCRIPTS, "maper_mbpo.py"])
-def test_evaluation_measures_the_discounted_return_and_the_q_estimate_at_the_start(script):
-    module = importlib.import_module(script[:-3])
-    env = ThreeStepEnv()
-    actor = module.Actor(3, env.action_space, (8,))
-    evaluation = module.evaluate(actor, StateCritic(5.0), StateCritic(3.0), env, 2, 0, "cpu", gamma=0.5)
-    assert evaluation["returns"] == [7.0, 7.0]
-    assert evaluation["discounted"] == [1 + 0.5 * 2 + 0.25 * 4] * 2
-    assert evaluation["q_estimates"] == [3.0, 3.0]  # min(Q1, Q2) at s_0 only
-    assert evaluation["lengths"] == [3, 3] and evaluation["forward"] == []  # no x position reported: none measured
-
-
 class WalkingThreeStepEnv(ThreeStepEnv):
     """ThreeStepEnv whose body is at x = 0.5 at the start and moves 0.25 t forward by step t (MuJoCo's info key)."""
 
@@ -199,10 +187,15 @@ class WalkingThreeStepEnv(ThreeStepEnv):
 
 
 @pytest.mark.parametrize("script", [*SCRIPTS, "maper_mbpo.py"])
-def test_evaluation_measures_the_episode_length_and_the_forward_distance(script):
+def test_evaluation_measures_the_discounted_return_the_q_estimate_the_length_and_the_forward_distance(script):
     module = importlib.import_module(script[:-3])
-    env = WalkingThreeStepEnv()
+    env = ThreeStepEnv()
     actor = module.Actor(3, env.action_space, (8,))
     evaluation = module.evaluate(actor, StateCritic(5.0), StateCritic(3.0), env, 2, 0, "cpu", gamma=0.5)
-    assert evaluation["lengths"] == [3, 3]
-    assert evaluation["forward"] == [0.75, 0.75]  # x at the end (0.5 + 0.75) minus x at the start (0.5)
+    assert evaluation["returns"] == [7.0, 7.0]
+    assert evaluation["discounted"] == [1 + 0.5 * 2 + 0.25 * 4] * 2
+    assert evaluation["q_estimates"] == [3.0, 3.0]  # min(Q1, Q2) at s_0 only
+    assert evaluation["lengths"] == [3, 3] and evaluation["forward"] == []  # no x position reported: none measured
+    walking = module.evaluate(actor, StateCritic(5.0), StateCritic(3.0), WalkingThreeStepEnv(), 2, 0, "cpu", gamma=0.5)
+    assert walking["lengths"] == [3, 3]
+    assert walking["forward"] == [0.75, 0.75]  # x at the end (0.5 + 0.75) minus x at the start (0.5)
