@@ -325,8 +325,9 @@ def cpu_model() -> str:
 # the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone
 LEARNING_TAGS = ("losses/", "charts/xi_", "charts/clip_fraction", "charts/feature_variance", "charts/q_estimate",
                  "charts/is_weight_mean", "charts/beta", "eval/q_estimate", "eval/discounted_return")
-# what a run's parts cost, kept whole: maper_mbpo.py's time/{part}_s and its SAC updates per second, one value an epoch
-TIMING_TAGS = ("time/", "charts/gradient_steps_per_second")
+# what a run's parts cost, kept whole: maper_mbpo.py's time/{part}_s, one value an epoch, and beside them its SAC
+# updates per second, logged at the same steps
+TIMING_TAGS = ("time/",)
 
 
 def thinned(series: list, points: int = 100) -> list:
@@ -344,7 +345,15 @@ def summarise(run_dir: Path) -> dict:
                 eval_forward=scalars.get("eval/forward_distance", []), train_returns=scalars.get("charts/episodic_return", []),
                 sps=last("charts/SPS"), gps=last("charts/gradient_steps_per_second"),
                 learning={tag: thinned(values) for tag, values in sorted(scalars.items()) if tag.startswith(LEARNING_TAGS)},
-                timing={tag: values for tag, values in sorted(scalars.items()) if tag.startswith(TIMING_TAGS)})
+                timing=timing(scalars))
+
+
+def timing(scalars: dict) -> dict:
+    """The TIMING_TAGS series of a run whose script logs them (MBPO's), with its SAC updates per second; {} else."""
+    kept = {tag: values for tag, values in sorted(scalars.items()) if tag.startswith(TIMING_TAGS)}
+    if kept and "charts/gradient_steps_per_second" in scalars:
+        kept["charts/gradient_steps_per_second"] = scalars["charts/gradient_steps_per_second"]
+    return kept
 
 
 def mean_std(values) -> str:

@@ -71,12 +71,12 @@ FLAGS = ("--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-fre
          "--loss-window 5 --eval-frequency 300 --eval-episodes 1 --no-cuda")
 
 
-def sweep(out, *modes, extra="", options=()):
+def sweep(out, *modes, extra="", options=(), returncode=0):
     command = [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--script", "maper_sac.py", "--env-ids",
                "Pendulum-v1", "--modes", *modes, "--seeds", "1", "--total-timesteps", "300", "--workers", "1",
                "--out", str(out), f"--extra={FLAGS} {extra}", *options]
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.returncode == returncode, result.stderr[-2000:]
     return result.stdout
 
 
@@ -220,7 +220,7 @@ def test_the_same_sweep_gives_the_same_results_on_every_backend(tmp_path):
 
 
 def test_a_failing_run_is_retried_and_then_recorded_as_failed(tmp_path):
-    out = sweep(tmp_path, "uniform", extra="--learning-rate -1", options=["--retries", "2"])  # refused at start-up
+    out = sweep(tmp_path, "uniform", extra="--learning-rate -1", options=["--retries", "2"], returncode=1)  # refused at start-up
     record = json.loads((tmp_path / "records" / "Pendulum-v1__uniform__1.json").read_text())
     assert record["returncode"] == 1 and record["attempts"] == 3 and "exit 1" in out
     assert "--learning-rate" in (tmp_path / "logs" / "Pendulum-v1__uniform__1.log").read_text()
@@ -718,3 +718,14 @@ def test_cells_refuses_an_out_in_a_folder_that_does_not_exist(tmp_path):
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip().splitlines()[-1].endswith(f"--out {tmp_path}/missing/cells.md: the folder "
                                                          f"{tmp_path}/missing does not exist")
+
+
+def test_a_record_keeps_mbpos_epoch_times_whole_and_nothing_for_a_script_without_them():
+    import run
+
+    gps = [(6000, 40.0), (7000, 37.5)]
+    mbpo = {"time/sac_updates_s": [(5000, 0.0), (6000, 500.0), (7000, 533.3)], "time/rollouts_s": [(6000, 5.0)],
+            "charts/gradient_steps_per_second": gps, "losses/qf_loss": [(6000, 1.0)]}
+    assert run.timing(mbpo) == {"charts/gradient_steps_per_second": gps, "time/rollouts_s": [(6000, 5.0)],
+                                "time/sac_updates_s": [(5000, 0.0), (6000, 500.0), (7000, 533.3)]}
+    assert run.timing({"charts/gradient_steps_per_second": gps, "losses/qf_loss": [(6000, 1.0)]}) == {}  # SAC's
