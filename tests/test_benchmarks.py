@@ -704,7 +704,7 @@ def test_the_step_timers_take_a_buffer_of_fewer_than_10000_transitions_and_refus
     path = str(ROOT / "benchmarks" / "diagnostics" / tool)
     done = subprocess.run([sys.executable, path, *flags, "--stored", "5000"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "5000 stored" in done.stdout if tool == "common_share.py" else "ms" in done.stdout
+    assert ("stored of 1e6" if tool == "common_share.py" else "ms per gradient step") in done.stdout
     refused = subprocess.run([sys.executable, path, *flags, "--stored", "100"], capture_output=True, text=True, timeout=300)
     assert refused.returncode == 2 and "Traceback" not in refused.stderr
     assert refused.stderr.strip().splitlines()[-1].endswith(
