@@ -214,7 +214,8 @@ def test_sigterm_writes_a_checkpoint_that_resumes(tmp_path, script):
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 128 + signal.SIGTERM, stderr[-1500:]
-    lines = [line for line in stderr.splitlines() if script in line]
+    start, *lines = [line for line in stderr.splitlines() if script in line]  # the run's start line, then the stop's
+    assert start.startswith(f"{script}: ") and start.endswith("steps; logs in runs/t")
     assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and f"--resume runs/t/{script[:-3]}.pt" in lines[0]
     assert "Traceback" not in stderr
     stopped_at = torch.load(path, weights_only=True)["iteration"]
@@ -240,7 +241,8 @@ def test_sigterm_stops_rainbow_and_mbpo_cleanly_with_a_checkpoint_that_resumes(t
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=180)
     assert process.returncode == 128 + signal.SIGTERM, stderr[-1500:]
-    lines = [line for line in stderr.splitlines() if script in line]
+    start, *lines = [line for line in stderr.splitlines() if script in line]  # the run's start line, then the stop's
+    assert start.startswith(f"{script}: ") and start.endswith("steps; logs in runs/t")
     assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and f"--resume runs/t/{script[:-3]}.pt" in lines[0]
     assert "Traceback" not in stderr
     stopped_at = torch.load(path, weights_only=True)["global_step"]
