@@ -375,7 +375,8 @@ def test_a_checkpoint_that_cannot_be_read_now_is_left_as_it_is(tmp_path, monkeyp
     monkeypatch.setattr(run, "verified_step", io_error)
     monkeypatch.setattr(sys, "argv", command(tmp_path)[1:])
     monkeypatch.chdir(ROOT)
-    run.main()
+    with pytest.raises(SystemExit, match="run.py: 1 of 1 runs failed"):  # a failed run fails the call
+        run.main()
     failed = record(tmp_path)
     assert failed["status"] == "failed" and "Input/output error" in failed["failure"]
     assert (folder / "maper_sac.pt").read_bytes() == b"whatever is there" and not (tmp_path / "set-aside").exists()
