@@ -325,8 +325,8 @@ def cpu_model() -> str:
 # the learning signals a record keeps, thinned, so that a run can be read after its TensorBoard folder is gone
 LEARNING_TAGS = ("losses/", "charts/xi_", "charts/clip_fraction", "charts/feature_variance", "charts/q_estimate",
                  "charts/is_weight_mean", "charts/beta", "eval/q_estimate", "eval/discounted_return")
-# what a run's parts cost, kept whole: maper_mbpo.py's time/{part}_s, one value an epoch, and beside them its SAC
-# updates per second, logged at the same steps
+# what a run's parts cost, kept whole: maper_mbpo.py's time/{part}_s, one value an epoch (timing() adds its SAC updates
+# per second, logged at the same steps)
 TIMING_TAGS = ("time/",)
 
 
