@@ -160,14 +160,15 @@ def test_a_stopped_sweep_stops_its_runs_and_the_reissued_sweep_finishes_them(tmp
 
 
 def test_a_cluster_job_that_times_out_is_retried_from_its_checkpoint(tmp_path, monkeypatch):
-    """submitit's local executor, the Slurm backend without Slurm: each job has 1 minute; 50 s before that the
+    """submitit's local executor, the Slurm backend without Slurm: each job has 2 minutes; 50 s before that the
     job's run is told to checkpoint and stop; the sweep retries it from there, and writes its report. The first
-    attempt is slowed (sitecustomize: 50 ms a priority update, 20 s for the run) so that it cannot finish in time."""
+    attempt is slowed (sitecustomize: 500 ms a priority update, 190 s for the run's 380) so that it cannot finish in
+    its 70 s; each retry then has 70 s at full speed (10 s, the old budget, did not cover the run on a slow machine)."""
     monkeypatch.setenv("PYTHONPATH", f"{ROOT / 'tests' / 'diverge'}{os.pathsep}{ROOT}")
     monkeypatch.setenv("SLOW_MARKER", str(tmp_path / "slowed"))
     extra = FLAGS + " --checkpoint-frequency 100 --save-buffer --eval-episodes 0"
     result = sweep(tmp_path, "--backend", "slurm", "--slurm-cluster", "local", "--cpus-per-run", "1", "--slurm-time",
-                   "1", "--signal-delay", "50", "--retries", "20", steps=4000, extra=extra, check=False)
+                   "2", "--signal-delay", "50", "--retries", "20", steps=4000, extra=extra, check=False)
     done = record(tmp_path)
     assert done["returncode"] == 0 and done["status"] == "finished", (result.stdout[-2000:], result.stderr[-2000:])
     assert (tmp_path / "slowed").exists()  # the slow first attempt has ended

@@ -5,7 +5,7 @@ script refuses them and stops), and the file DIVERGE_MARKER is written, so that 
 earlier checkpoint, does not diverge again.
 DIVERGE_LOSS_AT_STEP: the same through the losses, for any replay mode: when the buffer first holds that many
 transitions, one sampled batch's rewards turn NaN (and DIVERGE_MARKER is written).
-SLOW_MARKER: until that file exists, every priority update sleeps 50 ms, so the run cannot finish within a short
+SLOW_MARKER: until that file exists, every priority update sleeps 500 ms, so the run cannot finish within a short
 cluster time limit; the file is written when the slow process exits, so the retry runs at full speed.
 """
 
@@ -27,7 +27,7 @@ if os.environ.get("DIVERGE_AT_STEP") or os.environ.get("DIVERGE_LOSS_AT_STEP") o
             open(os.environ["DIVERGE_MARKER"], "w").close()
             sigma = sigma * float("nan")
         if slow:
-            time.sleep(0.05)
+            time.sleep(0.5)
         update(self, indices, sigma)
 
     common.ReplayBuffer.update_priorities = update_priorities
