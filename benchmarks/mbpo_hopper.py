@@ -1,5 +1,6 @@
-"""The MBPO check's report (docs/reproducing.md): plain MBPO, MBPO + MaPER and plain SAC on Hopper-v5 beside MBPO's published curve, at a
-budget that one 3-hour work period can finish (30k env steps here; 60k on a machine that keeps a process 4-6 h):
+"""The MBPO check's report (docs/reproducing.md): plain MBPO, MBPO + MaPER and plain SAC on Hopper-v5 beside
+MBPO's published curve, at a budget that one 3-hour work period can finish (30k env steps here; 60k on a machine
+that keeps a process 4-6 h):
 
   python benchmarks/mbpo_hopper.py --budget 30000 --mbpo benchmarks/results/mbpo_hopper30k \
       --sac benchmarks/results/sac_hopper30k --out benchmarks/results/mbpo_hopper30k/report.md

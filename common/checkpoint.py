@@ -424,8 +424,9 @@ def resolve_run(args, script: str) -> tuple:
     if unwritable:
         raise SystemExit(f"{script}: error: cannot write the run's folder {Path('runs', run_name).absolute()} "
                          f"({unwritable}); start the run from a folder that can be written")
+    # a redirected run's first line
     print(f"{script}: {args.env_id}, --replay {args.replay} --model-heads {args.model_heads}, seed {args.seed}, "
-          f"{args.total_timesteps:,} steps; logs in runs/{run_name}", file=sys.stderr, flush=True)  # a redirected run's first line
+          f"{args.total_timesteps:,} steps; logs in runs/{run_name}", file=sys.stderr, flush=True)
     if resumed:
         print(f"{script}: resuming run {run_name} from {args.resume} at step {resumed['global_step']}",
               file=sys.stderr, flush=True)
