@@ -28,6 +28,8 @@ from tqdm import tqdm
 
 from common import Batch, DynamicLossWeights, ReplayBuffer, checkpoint
 from common.evaluation import evaluate_policy, log_evaluation
+from common.logs import WindowSums, log_window
+from common.networks import mlp
 
 
 @dataclass
@@ -313,14 +315,6 @@ def make_env(env_id: str, render_mode: Optional[str] = None):
     return thunk
 
 
-def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
-    layers, width = [], in_dim
-    for h in hidden_sizes:
-        layers += [nn.Linear(width, h), nn.ReLU()]
-        width = h
-    return nn.Sequential(*layers, nn.Linear(width, out_dim))
-
-
 class MaCN(nn.Module):
     """Model-augmented critic C(s, a) = (Q, R, T), Sec. 2.2: one trunk, and the last linear layer
     outputs [Q, R_hat, s'_hat] (only the heads that are on). With both heads the extra weights are
@@ -329,6 +323,7 @@ class MaCN(nn.Module):
     def __init__(self, obs_dim: int, action_dim: int, hidden_sizes, reward_head: bool, transition_head: bool):
         super().__init__()
         self.reward_head, self.transition_head = reward_head, transition_head
+        self.components = ["q"] + ["r"] * reward_head + ["t"] * transition_head  # the errors critic_errors stacks
         self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + int(reward_head) + obs_dim * int(transition_head))
 
     def forward(self, obs, actions):
@@ -594,6 +589,79 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
+@dataclass
+class Agent:
+    """SAC's learning parts in MBPO: what one gradient step reads and changes (the checkpoints save them by these
+    names)."""
+    actor: Actor
+    qf1: MaCN
+    qf2: MaCN
+    qf1_target: MaCN
+    qf2_target: MaCN
+    log_alpha: torch.Tensor  # log of the entropy temperature alpha
+    q_optimizer: torch.optim.Optimizer  # both critics
+    actor_optimizer: torch.optim.Optimizer
+    alpha_optimizer: torch.optim.Optimizer
+    target_entropy: float
+
+    def modules(self) -> dict:
+        """The networks and optimizers by name."""
+        return {name: part for name, part in vars(self).items() if isinstance(part, (nn.Module, torch.optim.Optimizer))}
+
+
+def optimizer_step(optimizer, loss) -> None:
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+ERROR_TAGS = {"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}
+
+
+def update(agent: Agent, batch, xi, rb, pool, n_real: int, loss_weights, args) -> dict:
+    """One SAC gradient step with MaCN and MaPER on a batch mixed from the real pool `rb` (its first n_real rows) and
+    the model `pool` (Algorithm 1, lines 7-9, as Appendix B puts them into MBPO); `xi` the loss weights of Eq. (5).
+    Returns the step's statistics, 0-d tensors on the device."""
+    qf1, qf2, actor, w = agent.qf1, agent.qf2, agent.actor, batch.weights
+    alpha = agent.log_alpha.exp().detach()
+    # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
+    delta_q, squared, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha, batch,
+                                               args.gamma, args.td_reward)
+    component_losses = (w * squared).mean(2).sum(1)
+    qf_loss = (xi * component_losses).sum()  # Eq. (5)
+    optimizer_step(agent.q_optimizer, qf_loss)
+
+    # the actor and the temperature, importance-weighted too (Algorithm 1, line 8)
+    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+    qf2.requires_grad_(False)
+    pi, log_pi = actor.get_action(batch.obs)
+    actor_loss = (w * (alpha * log_pi - torch.min(qf1(batch.obs, pi)[0], qf2(batch.obs, pi)[0]))).mean()
+    optimizer_step(agent.actor_optimizer, actor_loss)
+    qf1.requires_grad_(True)
+    qf2.requires_grad_(True)
+    stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss}
+    if args.autotune:
+        alpha_loss = (w * (-agent.log_alpha.exp() * (log_pi.detach() + agent.target_entropy))).mean()
+        optimizer_step(agent.alpha_optimizer, alpha_loss)
+        stats["losses/alpha_loss"] = alpha_loss
+
+    with torch.no_grad():
+        soft_update([*agent.qf1_target.parameters(), *agent.qf2_target.parameters()],
+                    [*qf1.parameters(), *qf2.parameters()], args.tau)
+        if args.replay != "uniform":  # Algorithm 1, line 9: the new priorities, Eq. (10), each pool its own slots
+            sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
+            if n_real:
+                rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
+            if n_real < len(sigma):
+                pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
+        loss_weights.add(component_losses)  # MaPER's loss weights (Sec. 2.2): this step's losses into the window
+        stats.update({"losses/alpha": agent.log_alpha.exp(), "charts/q_estimate": q_values.mean()})
+        stats.update(zip([ERROR_TAGS[c] for c in qf1.components], squared.mean((1, 2))))  # unweighted: Figure 1(b)
+        if args.replay != "uniform":
+            stats["charts/is_weight_mean"] = w.mean()
+    return stats
+
+
 def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
     """`episodes` episodes of SAC's deterministic policy tanh(mu(s)), and the critics' estimate min(Q1, Q2) at each
     start (common/evaluation.py)."""
@@ -635,15 +703,13 @@ if __name__ == "__main__":
     qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
     qf1_target.load_state_dict(qf1.state_dict())
     qf2_target.load_state_dict(qf2.state_dict())
-    online_params = list(qf1.parameters()) + list(qf2.parameters())
-    target_params = list(qf1_target.parameters()) + list(qf2_target.parameters())
-    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
-    q_optimizer = torch.optim.Adam(online_params, lr=args.learning_rate, fused=True)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True)
-
-    target_entropy = -float(action_dim) if args.target_entropy is None else args.target_entropy
     log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
-    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True)
+    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
+    agent = Agent(actor, qf1, qf2, qf1_target, qf2_target, log_alpha,
+                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.learning_rate, fused=True),
+                  actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
+                  alpha_optimizer=torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True),
+                  target_entropy=-float(action_dim) if args.target_entropy is None else args.target_entropy)
 
     model = Ensemble(obs_dim, action_dim, args.model_hidden_sizes, args.ensemble_size).to(device)
     model_optimizer = torch.optim.Adam(model.parameters(), lr=args.model_learning_rate)
@@ -659,17 +725,13 @@ if __name__ == "__main__":
     pool = ReplayBuffer(model_pool_capacity(args, h), obs_shape, action_shape, device, seed=args.seed + 1, **prioritized)
     n_real = int(args.batch_size * args.real_ratio)
     n_model = args.batch_size - n_real
-    components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
+    components = qf1.components  # the loss weights' components, in the order of `squared`: q, then r and t when on
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
-    # logged as means over each update window: summed on the device, read once per window
-    error_names = [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    window_stats = None  # the sums of each update's named statistics over the window, on the device (read once a window)
+    window = WindowSums()  # the logged statistics, summed on the device over each update window and read once a window
     seconds = dict(model_training=0.0, rollouts=0.0, sac_updates=0.0)  # per epoch, logged under time/
     epoch_updates = 0
-    modules = dict(actor=actor, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target, q_optimizer=q_optimizer,
-                   actor_optimizer=actor_optimizer, alpha_optimizer=alpha_optimizer, model=model,
-                   model_optimizer=model_optimizer)
+    modules = dict(agent.modules(), model=model, model_optimizer=model_optimizer)
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
         return dict(real_pool=rb.rng, real_pool_indices=rb.index_rng, model_pool=pool.rng,
@@ -677,11 +739,12 @@ if __name__ == "__main__":
                     env=env.np_random)
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    # training starts after step `training_starts`: --learning-starts (which also ends the random actions), or, resumed
-    # without the replay, that many steps after the checkpoint (refilled by the policy)
-    start_step, last_eval_step, training_starts = 0, None, args.learning_starts
+    start_step, last_eval_step = 0, None
+    # learning begins after env step `first_update_after`: --learning-starts (which also ends the random actions), or,
+    # resumed without the pools, that many steps after the checkpoint (refilled by the policy)
+    first_update_after = args.learning_starts
     if resumed:  # everything the loop depends on, as it was after env step `start_step`
-        xi, window_stats = checkpoint.restore(resumed, "maper_mbpo.py", args.resume, modules, loss_weights, device,
+        xi, window.sums = checkpoint.restore(resumed, "maper_mbpo.py", args.resume, modules, loss_weights, device,
                                               dict(real_pool=(rb, "real pool"), model_pool=(pool, "model pool")))
         with torch.no_grad():
             log_alpha.copy_(resumed["log_alpha"])
@@ -691,8 +754,7 @@ if __name__ == "__main__":
         seconds, epoch_updates = resumed["seconds"], resumed["epoch_updates"]
         next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
         if resumed["real_pool"] is None:  # empty pools: collect as many real steps as at the start, with the policy
-            training_starts = start_step + args.learning_starts
-    alpha = log_alpha.exp().detach()  # a tensor, so that reading it never waits for the device
+            first_update_after = start_step + args.learning_starts
 
     # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
@@ -705,7 +767,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_mbpo.py", args=asdict(args), run_name=run_name, global_step=global_step,
                              last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
                              epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
-                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window_stats,
+                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window.sums,
                              beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              rollout_gen=rollout_gen.get_state(),
                              real_pool=rb.state_dict() if args.save_buffer else None,
@@ -720,24 +782,25 @@ if __name__ == "__main__":
     writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
-    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    start_time, sps_since = time.time(), None  # sps_since: (time, env step) before the first learning step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
         obs, _ = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
     else:
         obs, _ = env.reset(seed=args.seed)
     progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
-    eval_lines = (start_time, start_step) if progress.disable else None  # no terminal: a line per eval
+    print_evaluations = (start_time, start_step) if progress.disable else None  # no terminal: a line per evaluation
     global_step = start_step
     # the run's lifecycle (common/checkpoint.py): stop signals, periodic checkpoints, the state at an error, the final
     # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
-    with checkpoint.Lifecycle("maper_mbpo.py", save_checkpoint, checkpoint_path, checkpointing, args.checkpoint_frequency,
-                              start_step, args.total_timesteps, close=(writer.close, env.close, eval_env.close)) as run:
+    with checkpoint.Lifecycle("maper_mbpo.py", save_checkpoint, checkpoint_path, checkpointing=checkpointing,
+                              frequency=args.checkpoint_frequency, start=start_step, end=args.total_timesteps,
+                              close=(writer.close, env.close, eval_env.close)) as run:
         for global_step in range(start_step + 1, args.total_timesteps + 1):
             epoch = (global_step - 1) // args.steps_per_epoch
-            learning = global_step > training_starts
-            if learning and learning_start_time is None:  # the first learning step (of this process: a resumed run too)
-                learning_start_time, learning_start_step = time.time(), global_step - 1
-            if learning and (global_step - training_starts - 1) % args.model_train_frequency == 0:
+            learning = global_step > first_update_after
+            if learning and sps_since is None:  # the first learning step (of this process: a resumed run too)
+                sps_since = (time.time(), global_step - 1)
+            if learning and (global_step - first_update_after - 1) % args.model_train_frequency == 0:
                 # retrain the model on all real data, then a batch of branched rollouts from real states
                 t0 = time.time()
                 n = len(rb)
@@ -784,71 +847,16 @@ if __name__ == "__main__":
             beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
             for _ in range(updates):
                 batch = mixed_batch(rb, pool, n_real, n_model, beta)  # Algorithm 1, lines 6-7, per pool
-                w = batch.weights
-                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch,
-                                                           args.gamma, args.td_reward)
-                component_losses = (w * squared).mean(2).sum(1)  # L_k = sum over twins of E[w * err_k^2]
-                qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                q_optimizer.zero_grad()
-                qf_loss.backward()
-                q_optimizer.step()
+                window.add(update(agent, batch, xi, rb, pool, n_real, loss_weights, args))
                 epoch_updates += 1
 
-                # actor and temperature, importance-weighted too (Algorithm 1, line 8)
-                qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                qf2.requires_grad_(False)
-                pi, log_pi = actor.get_action(batch.obs)
-                q1_pi, _, _ = qf1(batch.obs, pi)
-                q2_pi, _, _ = qf2(batch.obs, pi)
-                actor_loss = (w * (alpha * log_pi - torch.min(q1_pi, q2_pi))).mean()
-                actor_optimizer.zero_grad()
-                actor_loss.backward()
-                actor_optimizer.step()
-                qf1.requires_grad_(True)
-                qf2.requires_grad_(True)
-                if args.autotune:
-                    alpha_loss = (w * (-log_alpha.exp() * (log_pi.detach() + target_entropy))).mean()
-                    alpha_optimizer.zero_grad()
-                    alpha_loss.backward()
-                    alpha_optimizer.step()
-                    alpha = log_alpha.exp().detach()
-                else:
-                    alpha_loss = torch.zeros((), device=device)
-
-                with torch.no_grad():
-                    soft_update(target_params, online_params, args.tau)
-                    # Algorithm 1, line 9: new priorities of the sampled transitions, each in its own pool
-                    if args.replay != "uniform":
-                        sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
-                        if n_real:
-                            rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
-                        if n_model:
-                            pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
-                    # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                    loss_weights.add(component_losses)
-
-                    stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss,
-                             "losses/alpha_loss": alpha_loss, "losses/alpha": log_alpha.exp(),
-                             "charts/q_estimate": q_values.mean()}
-                    stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
-                    if args.replay != "uniform":
-                        stats["charts/is_weight_mean"] = w.mean()
-                    row = torch.stack(list(stats.values()))
-                    window_stats = row if window_stats is None else window_stats.add_(row)
-
-                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                if loss_weights.steps == args.loss_window:  # an update window's end: new loss weights xi (Sec. 2.2)
                     xi_values = loss_weights.end_window()
                     xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                    window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                    checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                    for name, value in window_means.items():
-                        writer.add_scalar(name, value, global_step)
-                    for c, value in zip(components, xi_values):
-                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                    writer.add_scalar("charts/beta", beta, global_step)
-                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                    writer.add_scalar("charts/SPS", sps, global_step)
-                    window_stats = None
+                    means = window.means(args.loss_window)  # waits for the device: the timing below is true
+                    sps = (global_step - sps_since[1]) / max(time.time() - sps_since[0], 1e-9)
+                    log_window(writer, global_step, means, {**{f"charts/xi_{c}": v for c, v in zip(components, xi_values)},
+                                                            "charts/beta": beta, "charts/SPS": sps})
             if updates and device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
                 torch.cuda.synchronize(device)
             seconds["sac_updates"] += time.time() - t0 if updates else 0.0
@@ -862,7 +870,7 @@ if __name__ == "__main__":
             if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                 evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                       args.gamma)
-                log_evaluation(writer, evaluation, global_step, eval_lines)
+                log_evaluation(writer, evaluation, global_step, print_evaluations)
                 next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
             progress.update(1)
             run.save_if_due(global_step)
@@ -872,6 +880,6 @@ if __name__ == "__main__":
         if args.eval_episodes > 0 and last_eval_step != args.total_timesteps and not run.stop:  # the final policy
             evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                   args.gamma)
-            log_evaluation(writer, evaluation, args.total_timesteps, eval_lines)
+            log_evaluation(writer, evaluation, args.total_timesteps, print_evaluations)
             last_eval_step = args.total_timesteps
     print(f"done: {args.total_timesteps} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)

@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from common import DynamicLossWeights, InvalidPriorities, SumTree, checkpoint, importance_weights
 from common.buffer import host_copy
+from common.logs import WindowSums, log_window
 
 gym.register_envs(ale_py)
 
@@ -431,6 +432,7 @@ class MaCN(nn.Module):
         super().__init__()
         self.num_actions, self.num_atoms = num_actions, args.num_atoms
         self.reward_head, self.transition_head = reward_head, transition_head
+        self.components = ["q"] + ["r"] * reward_head + ["t"] * transition_head  # the errors losses() stacks
         self.features = nn.Sequential(nn.Conv2d(HISTORY, 32, 5, stride=5), nn.ReLU(), nn.Conv2d(32, 64, 5, stride=5),
                                       nn.ReLU(), nn.Flatten())
         self.features.to(memory_format=torch.channels_last)  # oneDNN's fast kernels; the same math (see `scale`)
@@ -533,6 +535,55 @@ def priorities(errors, xi, replay: str):
     return (xi[:, None] * errors).sum(0)
 
 
+@dataclass
+class Agent:
+    """Rainbow's learning parts: what one gradient step reads and changes (the checkpoints save them by these names)."""
+    q_network: MaCN
+    target_network: MaCN
+    optimizer: torch.optim.Optimizer
+    support: torch.Tensor  # C51's atoms z_1..z_N
+
+    def modules(self) -> dict:
+        """The networks and the optimizer by name."""
+        return {name: part for name, part in vars(self).items() if isinstance(part, (nn.Module, torch.optim.Optimizer))}
+
+
+ERROR_TAGS = {"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}
+
+
+def update(agent: Agent, batch, xi, rb, loss_weights, args, gradient_norms: bool = False) -> tuple:
+    """One gradient step of Rainbow with MaCN and MaPER on a sampled n-step batch (Algorithm 1, lines 7 and 9); `xi`
+    the loss weights of Eq. (5). With `gradient_norms` (once a window) each L_k's gradient norm on the CNN is measured
+    first, for --loss-scale-cap. Returns the step's statistics (0-d tensors on the device) and those norms (or None)."""
+    q_network, w = agent.q_network, batch.weights
+    errors, (q_estimate, feature_variance) = losses(q_network, agent.target_network, batch, agent.support,
+                                                    args.td_reward, args.v_min, args.v_max, args.reward_error)
+    component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
+    loss = (xi * component_losses).sum()  # Eq. (5)
+    norms = None
+    if gradient_norms:  # each L_k's gradient on the CNN, shared by the C51 heads and the model head
+        trunk = list(q_network.features.parameters())
+        norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
+            component, trunk, retain_graph=True)])).item() for component in component_losses]
+        loss_weights.observe_gradients(norms)  # for --loss-scale-cap
+    agent.optimizer.zero_grad()
+    loss.backward()
+    grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+    agent.optimizer.step()
+
+    with torch.no_grad():
+        if args.replay != "uniform":  # Algorithm 1, line 9: the sampled transitions' new priorities, Eq. (10)
+            rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
+        loss_weights.add(component_losses)  # MaPER's loss weights (Sec. 2.2): this step's losses into the window
+        stats = {"losses/qf_loss": loss, "losses/c51_loss": component_losses[0], "charts/q_estimate": q_estimate,
+                 "charts/clip_fraction": (grad_norm > args.max_grad_norm).float(),
+                 "charts/feature_variance": feature_variance}
+        stats.update(zip([ERROR_TAGS[c] for c in q_network.components], errors.mean(1)))
+        if args.replay != "uniform":
+            stats["charts/is_weight_mean"] = w.mean()
+    return stats, norms
+
+
 def make_optimizer(q_network, args: Args):
     """DER's Adam; fused (one kernel over all parameters, the same update) where torch has it, on CPU and CUDA."""
     return torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, eps=args.adam_eps, fused=True)
@@ -605,30 +656,28 @@ if __name__ == "__main__":
     q_network = MaCN(num_actions, args, **heads).to(device)
     target_network = MaCN(num_actions, args, **heads).to(device)
     target_network.load_state_dict(q_network.state_dict())
-    optimizer = make_optimizer(q_network, args)
     support = torch.linspace(args.v_min, args.v_max, args.num_atoms, device=device)
+    agent = Agent(q_network, target_network, make_optimizer(q_network, args), support)
 
     rb = FrameReplay(args.buffer_size, args.n_step, args.gamma, device, prioritized=args.replay != "uniform",
                      alpha=args.per_alpha, eps=args.per_eps, seed=args.seed, is_weight_norm=args.is_weight_norm)
-    components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
+    components = q_network.components  # the loss weights' components, in the order of the errors: q, then r and t
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic",
                                       cap_scales=args.loss_scale_cap)
     xi = torch.ones(len(components), device=device)
-    # logged as means over each update window: summed on the device, read once per window
-    error_names = [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    window_stats = None  # the sums of each update's named statistics over the window, on the device (read once a window)
-    trunk = list(q_network.features.parameters())  # the CNN, shared by the C51 heads and the model head
-    modules = dict(q_network=q_network, target_network=target_network, optimizer=optimizer)
+    window = WindowSums()  # the logged statistics, summed on the device over each update window and read once a window
+    modules = agent.modules()
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
         return dict(replay=rb.rng, action_space=env.action_space.np_random, env=env.np_random)
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    # training starts after step `training_starts`: --learning-starts (which also ends the random actions), or, resumed
-    # without the replay, that many steps after the checkpoint (refilled by the policy)
-    start_step, updates, train_seconds, last_eval_step, training_starts = 0, 0, 0.0, None, args.learning_starts
+    start_step, updates, train_seconds, last_eval_step = 0, 0, 0.0, None
+    # learning begins after agent step `first_update_after`: --learning-starts (which also ends the random actions), or,
+    # resumed without the replay, that many steps after the checkpoint (refilled by the policy)
+    first_update_after = args.learning_starts
     if resumed:  # everything the loop depends on, as it was after agent step `start_step`
-        xi, window_stats = checkpoint.restore(resumed, "maper_rainbow.py", args.resume, modules, loss_weights, device,
+        xi, window.sums = checkpoint.restore(resumed, "maper_rainbow.py", args.resume, modules, loss_weights, device,
                                               dict(replay=(rb, "frame replay")))
         if resumed["replay"] is not None:
             rb.start_new_episode()  # (a fresh episode begins below)
@@ -636,7 +685,7 @@ if __name__ == "__main__":
         last_eval_step = resumed["last_eval_step"]
         next_eval = (start_step // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
         if resumed["replay"] is None:  # an empty replay: collect as many steps as at the start, with the policy
-            training_starts = start_step + args.learning_starts
+            first_update_after = start_step + args.learning_starts
 
     # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
@@ -649,7 +698,7 @@ if __name__ == "__main__":
         checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
                              global_step=global_step, updates=updates, train_seconds=train_seconds,
                              last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
-                             window_stats=window_stats, rng=checkpoint.rng_states(device, **generators()),
+                             window_stats=window.sums, rng=checkpoint.rng_states(device, **generators()),
                              beta_horizon=beta_horizon, replay=rb.state_dict() if args.save_buffer else None), path)
 
     if args.track:
@@ -661,7 +710,7 @@ if __name__ == "__main__":
     writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
-    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    start_time, sps_since = time.time(), None  # sps_since: (time, agent step) before the first gradient step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
         frame, info = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
     else:
@@ -673,10 +722,11 @@ if __name__ == "__main__":
     global_step = start_step
     # the run's lifecycle (common/checkpoint.py): stop signals, periodic checkpoints, the state at an error, the final
     # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
-    with checkpoint.Lifecycle("maper_rainbow.py", save_checkpoint, checkpoint_path, checkpointing, args.checkpoint_frequency,
-                              start_step, args.total_timesteps, close=(writer.close, env.close, eval_env.close)) as run:
+    with checkpoint.Lifecycle("maper_rainbow.py", save_checkpoint, checkpoint_path, checkpointing=checkpointing,
+                              frequency=args.checkpoint_frequency, start=start_step, end=args.total_timesteps,
+                              close=(writer.close, env.close, eval_env.close)) as run:
         for global_step in range(start_step + 1, args.total_timesteps + 1):
-            learning = global_step > training_starts
+            learning = global_step > first_update_after
             acting = global_step > args.learning_starts  # random actions before, the policy after
             action = act(q_network, stack, support, device) if acting else int(env.action_space.sample())
             frame, reward, terminated, truncated, info = env.step(action)
@@ -698,67 +748,33 @@ if __name__ == "__main__":
             stack[-1] = frame
 
             if learning and global_step % args.train_frequency == 0:
-                if learning_start_time is None:
-                    learning_start_time, learning_start_step = time.time(), global_step - 1
+                if sps_since is None:
+                    sps_since = (time.time(), global_step - 1)
                 t0 = time.time()
                 beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
                 q_network.reset_noise()  # new noise for acting and learning, every replay period
                 target_network.reset_noise()
                 batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                w = batch.weights
-                errors, (q_estimate, feature_variance) = losses(q_network, target_network, batch, support,
-                                                                args.td_reward, args.v_min, args.v_max,
-                                                                args.reward_error)
-                component_losses = (w * errors).mean(1)  # L_k = E[w * err_k]
-                loss = (xi * component_losses).sum()  # Eq. (5)
-                if updates % args.loss_window == 0:  # once per window: each L_k's gradient norm on the CNN
-                    norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in torch.autograd.grad(
-                        component, trunk, retain_graph=True)])).item() for component in component_losses]
-                    loss_weights.observe_gradients(norms)  # for --loss-scale-cap
-                    for c, norm, x in zip(components, norms, xi.tolist()):
-                        writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
-                optimizer.zero_grad()
-                loss.backward()
-                grad_norm = nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
-                optimizer.step()
+                window_start = updates % args.loss_window == 0  # measures each L_k's gradient norm, once a window
+                stats, norms = update(agent, batch, xi, rb, loss_weights, args, gradient_norms=window_start)
+                window.add(stats)
                 updates += 1
                 if updates % args.target_network_frequency == 0:
                     target_network.load_state_dict(q_network.state_dict())
+                if window_start:
+                    for c, norm, x in zip(components, norms, xi.tolist()):
+                        writer.add_scalar(f"losses/grad_norm_{c}", x * norm, global_step)  # of xi_k * L_k
 
-                with torch.no_grad():
-                    # Algorithm 1, line 9: new priorities of the sampled transitions
-                    if args.replay != "uniform":
-                        rb.update_priorities(batch.slots, priorities(errors, xi, args.replay))
-                    # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                    loss_weights.add(component_losses)
-
-                    stats = {"losses/qf_loss": loss, "losses/c51_loss": component_losses[0],
-                             "charts/q_estimate": q_estimate,
-                             "charts/clip_fraction": (grad_norm > args.max_grad_norm).float(),
-                             "charts/feature_variance": feature_variance}
-                    stats.update(zip(error_names, errors.mean(1)))
-                    if args.replay != "uniform":
-                        stats["charts/is_weight_mean"] = w.mean()
-                    row = torch.stack(list(stats.values()))
-                    window_stats = row if window_stats is None else window_stats.add_(row)
-
-                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                if loss_weights.steps == args.loss_window:  # an update window's end: new loss weights xi (Sec. 2.2)
                     xi_values = loss_weights.end_window()
                     xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                    window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                    checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                    for name, value in window_means.items():
-                        writer.add_scalar(name, value, global_step)
-                    for c, value in zip(components, xi_values):
-                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                    writer.add_scalar("charts/beta", beta, global_step)
-                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                    writer.add_scalar("charts/SPS", sps, global_step)
-                    # gradient steps alone (sampling and priority updates included); the read-back of the
-                    # window's losses above has waited for the device
+                    means = window.means(args.loss_window)  # waits for the device: the timings below are true
+                    sps = (global_step - sps_since[1]) / max(time.time() - sps_since[0], 1e-9)
+                    # gradient steps alone (sampling and priority updates included)
                     gps = updates / max(train_seconds + time.time() - t0, 1e-9)
-                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                    window_stats = None
+                    log_window(writer, global_step, means, {**{f"charts/xi_{c}": v for c, v in zip(components, xi_values)},
+                                                            "charts/beta": beta, "charts/SPS": sps,
+                                                            "charts/gradient_steps_per_second": gps})
                 if device.type == "cuda":  # the step's kernels done before its time is read
                     torch.cuda.synchronize(device)
                 train_seconds += time.time() - t0

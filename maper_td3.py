@@ -27,6 +27,8 @@ import common.envs  # registers PyBullet's *BulletEnv-v0 ids, SparsePendulum-v1 
 from common import DynamicLossWeights, ReplayBuffer, checkpoint, lfiw
 from common.envs import real_next_obs
 from common.evaluation import evaluate_policy, log_evaluation
+from common.logs import WindowSums, log_window
+from common.networks import mlp
 
 
 @dataclass
@@ -214,14 +216,6 @@ def make_envs(env_id: str, num_envs: int, noise_std: float = 0.0) -> gym.vector.
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
 
-def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
-    layers, width = [], in_dim
-    for h in hidden_sizes:
-        layers += [nn.Linear(width, h), nn.ReLU()]
-        width = h
-    return nn.Sequential(*layers, nn.Linear(width, out_dim))
-
-
 class MaCN(nn.Module):
     """Model-augmented critic C(s, a) = (Q, R, T), Sec. 2.2: one trunk, and the last linear layer
     outputs [Q, R_hat, s'_hat] (only the heads that are on). With both heads the extra weights are
@@ -233,6 +227,7 @@ class MaCN(nn.Module):
                  separate: bool = False):
         super().__init__()
         self.reward_head, self.transition_head = reward_head, transition_head
+        self.components = ["q"] + ["r"] * reward_head + ["t"] * transition_head  # the errors critic_errors stacks
         model_outputs = int(reward_head) + obs_dim * int(transition_head)
         separate = separate and model_outputs > 0
         self.net = mlp(obs_dim + action_dim, hidden_sizes, 1 + (0 if separate else model_outputs))
@@ -316,6 +311,77 @@ def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
     return (xi[:, None] * squared.mean(1)).sum(0)
 
 
+@dataclass
+class Agent:
+    """TD3's learning parts: what one gradient step reads and changes (the checkpoints save them by these names)."""
+    actor: Actor
+    actor_target: Actor
+    qf1: MaCN
+    qf2: MaCN
+    qf1_target: MaCN
+    qf2_target: MaCN
+    q_optimizer: torch.optim.Optimizer  # both critics
+    actor_optimizer: torch.optim.Optimizer
+    actor_loss: torch.Tensor  # the loss of the latest actor step, logged at every step (0 before the first one)
+
+    def modules(self) -> dict:
+        """The networks and optimizers by name."""
+        return {name: part for name, part in vars(self).items() if isinstance(part, (nn.Module, torch.optim.Optimizer))}
+
+
+def optimizer_step(optimizer, loss) -> None:
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+ERROR_TAGS = {"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}
+
+
+def update(agent: Agent, batch, critic_weights, xi, rb, loss_weights, args, policy_step: bool) -> dict:
+    """One gradient step of TD3 with MaCN and MaPER on a sampled batch (Algorithm 1, lines 7-9); the actor and the
+    targets move only when `policy_step` (TD3's delayed policy update). `critic_weights` are the critics' per-sample
+    weights (the batch's importance weights, Eq. (9), or LfIW's), `xi` the loss weights of Eq. (5). Returns the
+    step's statistics, 0-d tensors on the device."""
+    qf1, qf2 = agent.qf1, agent.qf2
+    # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
+    delta_q, squared, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, agent.actor_target,
+                                               batch, args.gamma, args.td_reward, args.policy_noise, args.noise_clip)
+    component_losses = (critic_weights * squared).mean(2).sum(1)
+    qf_loss = (xi * component_losses).sum()  # Eq. (5)
+    optimizer_step(agent.q_optimizer, qf_loss)
+
+    # the delayed policy update: the actor's loss importance-weighted too (Algorithm 1, line 8), LfIW's not (its
+    # authors' code forbids it; batch.weights are all 1 there); then every target network
+    if policy_step:
+        qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
+        actor_loss = -(batch.weights * qf1.q(batch.obs, agent.actor(batch.obs))).mean()
+        optimizer_step(agent.actor_optimizer, actor_loss)
+        qf1.requires_grad_(True)
+        agent.actor_loss = actor_loss.detach()
+        soft_update([*agent.actor_target.parameters(), *agent.qf1_target.parameters(), *agent.qf2_target.parameters()],
+                    [*agent.actor.parameters(), *qf1.parameters(), *qf2.parameters()], args.tau)
+
+    with torch.no_grad():
+        if rb.prioritized:  # Algorithm 1, line 9: the sampled transitions' new priorities, Eq. (10)
+            rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay, args.per_priority))
+        loss_weights.add(component_losses)  # MaPER's loss weights (Sec. 2.2): this step's losses into the window
+        stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": agent.actor_loss, "charts/q_estimate": q_values.mean()}
+        stats.update(zip([ERROR_TAGS[c] for c in qf1.components], squared.mean((1, 2))))  # unweighted: Figure 1(b)
+        if rb.prioritized:
+            stats["charts/is_weight_mean"] = batch.weights.mean()
+    return stats
+
+
+def variants(batch, lfiw_sampler=None) -> tuple:
+    """Where the paper's variant plugs into the gradient step: LfIW's weights for the critics in place of the
+    importance weights (Fig. 4(a), --replay lfiw; common/lfiw.py). Off, as in TD3 + MaCN + MaPER: the batch's
+    importance weights. Returns (critic_weights, its statistics)."""
+    if lfiw_sampler is None:
+        return batch.weights, {}
+    return lfiw_sampler.critic_weights(batch)
+
+
 def evaluate(actor, qf1, qf2, env, episodes: int, seed: int, device, gamma: float) -> dict:
     """`episodes` episodes of the policy without exploration noise, and the critics' estimate min(Q1, Q2) at each
     start (common/evaluation.py)."""
@@ -360,52 +426,47 @@ if __name__ == "__main__":
     qf1_target.load_state_dict(qf1.state_dict())
     qf2_target.load_state_dict(qf2.state_dict())
     # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
-    q_optimizer = torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.learning_rate, fused=True)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True)
-    online_params = [*actor.parameters(), *qf1.parameters(), *qf2.parameters()]
-    target_params = [*actor_target.parameters(), *qf1_target.parameters(), *qf2_target.parameters()]
+    agent = Agent(actor, actor_target, qf1, qf2, qf1_target, qf2_target,
+                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.learning_rate, fused=True),
+                  actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
+                  actor_loss=torch.zeros((), device=device))
 
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
                       prioritized=args.replay in ("per", "maper"), alpha=args.per_alpha, eps=args.per_eps, seed=args.seed,
                       is_weight_norm=args.is_weight_norm)
+    lfiw_sampler = None  # the variant, built here and called once in the loop, by variants() (None: off)
     if args.replay == "lfiw":  # the fast buffer and the density-ratio estimator (common/lfiw.py)
-        fast_rb = ReplayBuffer(min(args.lfiw_fast_size, args.buffer_size), envs.single_observation_space.shape,
-                               envs.single_action_space.shape, device, seed=args.seed + 1)
-        ratio_net = lfiw.DensityRatio(obs_dim, action_dim, args.lfiw_hidden_sizes).to(device)
-        ratio_optimizer = torch.optim.Adam(ratio_net.parameters(), lr=args.learning_rate, fused=True)
-    components = ["q"] + ["r"] * heads["reward_head"] + ["t"] * heads["transition_head"]
+        lfiw_sampler = lfiw.Sampler(envs.single_observation_space.shape, envs.single_action_space.shape,
+                                    args.lfiw_hidden_sizes, min(args.lfiw_fast_size, args.buffer_size),
+                                    args.lfiw_temperature, args.batch_size, args.learning_rate, device, args.seed + 1)
+    components = qf1.components  # the loss weights' components, in the order of `squared`: q, then r and t when on
     loss_weights = DynamicLossWeights(len(components), args.dwa_temperature, args.loss_weighting == "dynamic")
     xi = torch.ones(len(components), device=device)
-    # logged as means over each update window: summed on the device, read once per window
-    error_names = [{"q": "losses/td_error", "r": "losses/reward_error", "t": "losses/transition_error"}[c] for c in components]
-    window_stats = None  # the sums of each update's named statistics over the window, on the device (read once a window)
-    modules = dict(actor=actor, actor_target=actor_target, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target,
-                   q_optimizer=q_optimizer, actor_optimizer=actor_optimizer)
-    actor_loss = torch.zeros((), device=device)  # logged: the loss of the latest actor update
-    if args.replay == "lfiw":
-        modules.update(ratio_net=ratio_net, ratio_optimizer=ratio_optimizer)
+    window = WindowSums()  # the logged statistics, summed on the device over each update window and read once a window
+    modules = {**agent.modules(), **(lfiw_sampler.modules() if lfiw_sampler else {})}
 
     def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
         return dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
                     **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)},
-                    **({"fast_buffer_indices": fast_rb.index_rng} if args.replay == "lfiw" else {}))
+                    **({"fast_buffer_indices": lfiw_sampler.fast.index_rng} if lfiw_sampler else {}))
 
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
     train_every = args.train_frequency // args.num_envs
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
-    # training starts after step `training_starts`: --learning-starts (which also ends the random actions), or, resumed
-    # without the replay, that many steps after the checkpoint (refilled by the policy)
-    start_iteration, critic_updates, train_seconds, last_eval_step, training_starts = 0, 0, 0.0, None, args.learning_starts
+    start_iteration, critic_updates, train_seconds, last_eval_step = 0, 0, 0.0, None
+    # gradient steps begin after env step `first_update_after`: --learning-starts (which also ends the random actions),
+    # or, resumed without the replay, that many steps after the checkpoint (refilled by the policy)
+    first_update_after = args.learning_starts
     if resumed:  # everything the loop depends on, as it was after iteration `start_iteration`
-        buffers = dict(buffer=(rb, "replay buffer"), **({"fast_buffer": (fast_rb, "LfIW's fast buffer")}
-                                                      if args.replay == "lfiw" else {}))
-        xi, window_stats = checkpoint.restore(resumed, "maper_td3.py", args.resume, modules, loss_weights, device, buffers)
-        actor_loss = resumed["actor_loss"].to(device)
+        buffers = dict(buffer=(rb, "replay buffer"), **({"fast_buffer": (lfiw_sampler.fast, "LfIW's fast buffer")}
+                                                      if lfiw_sampler else {}))
+        xi, window.sums = checkpoint.restore(resumed, "maper_td3.py", args.resume, modules, loss_weights, device, buffers)
+        agent.actor_loss = resumed["actor_loss"].to(device)
         start_iteration, critic_updates, train_seconds = resumed["iteration"], resumed["critic_updates"], resumed["train_seconds"]
         last_eval_step = resumed["last_eval_step"]
         next_eval = (start_iteration * args.num_envs // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
         if resumed["buffer"] is None:  # an empty buffer: collect as many transitions as at the start, with the policy
-            training_starts = start_iteration * args.num_envs + args.learning_starts
+            first_update_after = start_iteration * args.num_envs + args.learning_starts
 
     # β rises to 1 over the run that was started: a resume with another --total-timesteps keeps its schedule
     beta_horizon = resumed.get("beta_horizon", resumed["args"]["total_timesteps"]) if resumed else args.total_timesteps
@@ -419,10 +480,10 @@ if __name__ == "__main__":
                              global_step=iteration * args.num_envs,
                              loss_weights=loss_weights.state_dict(),
                              critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
-                             actor_loss=actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window_stats,
+                             actor_loss=agent.actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window.sums,
                              beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
                              buffer=rb.state_dict() if args.save_buffer else None,
-                             fast_buffer=fast_rb.state_dict() if args.save_buffer and args.replay == "lfiw" else None),
+                             fast_buffer=lfiw_sampler.fast.state_dict() if args.save_buffer and lfiw_sampler else None),
                         path)
 
     if args.track:
@@ -434,18 +495,19 @@ if __name__ == "__main__":
     writer = SummaryWriter(f"runs/{run_name}", purge_step=start_iteration * args.num_envs + 1 if resumed else None)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
 
-    start_time, learning_start_time, learning_start_step = time.time(), None, 0
+    start_time, sps_since = time.time(), None  # sps_since: (time, env step) of the first gradient step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
         obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
     else:
         obs, _ = envs.reset(seed=args.seed)
     global_step = start_iteration * args.num_envs
     progress = tqdm(total=iterations * args.num_envs, initial=global_step, unit="step", mininterval=2.0, disable=None)
-    eval_lines = (start_time, start_iteration * args.num_envs) if progress.disable else None  # no terminal: a line per eval
+    print_evaluations = (start_time, global_step) if progress.disable else None  # no terminal: a line per evaluation
     # the run's lifecycle (common/checkpoint.py): stop signals, periodic checkpoints, the state at an error, the final
     # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
-    with checkpoint.Lifecycle("maper_td3.py", save_checkpoint, checkpoint_path, checkpointing, args.checkpoint_frequency,
-                              start_iteration, iterations, args.num_envs, close=(writer.close, envs.close, eval_env.close)) as run:
+    with checkpoint.Lifecycle("maper_td3.py", save_checkpoint, checkpoint_path, checkpointing=checkpointing,
+                              frequency=args.checkpoint_frequency, start=start_iteration, end=iterations,
+                              steps_per_iteration=args.num_envs, close=(writer.close, envs.close, eval_env.close)) as run:
         for iteration in range(start_iteration + 1, iterations + 1):
             global_step += args.num_envs
             if global_step <= args.learning_starts:
@@ -466,83 +528,34 @@ if __name__ == "__main__":
             # step bootstraps, a terminal one does not, and no stored transition spans two episodes
             transition = (obs, real_next_obs(next_obs, infos), actions, rewards, terminations)
             rb.add(*transition)
-            if args.replay == "lfiw":  # and into the fast buffer of the newest transitions
-                fast_rb.add(*transition)
+            if lfiw_sampler:  # and into LfIW's fast buffer of the newest transitions
+                lfiw_sampler.add(*transition)
             obs = next_obs
 
             # Algorithm 1, lines 6-10: once training has started, --gradient-steps updates every --train-frequency steps
-            updates = args.gradient_steps if global_step > training_starts and iteration % train_every == 0 else 0
-            if updates and learning_start_time is None:
-                learning_start_time, learning_start_step = time.time(), global_step
+            updates = args.gradient_steps if global_step > first_update_after and iteration % train_every == 0 else 0
+            if updates and sps_since is None:
+                sps_since = (time.time(), global_step)
             burst_start = time.time()
             beta = args.per_beta + (1.0 - args.per_beta) * min(1.0, global_step / beta_horizon)
             for _ in range(updates):
                 batch = rb.sample(args.batch_size, beta)  # Algorithm 1, lines 6-7: Eqs. (8) and (9)
-                critic_weights = batch.weights  # PER/MaPER's importance weights (all 1 for uniform replay)
-                if args.replay == "lfiw":  # variant (Fig. 4(a)): LfIW's weights for the critic instead
-                    critic_weights, lfiw_loss = lfiw.step(ratio_net, ratio_optimizer, batch,
-                                                          fast_rb.sample(args.batch_size), args.lfiw_temperature)
-                delta_q, squared, q_values = critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch,
-                                                           args.gamma, args.td_reward, args.policy_noise,
-                                                           args.noise_clip)
-                # L_k = sum over twins of E[w * err_k^2]
-                component_losses = (critic_weights * squared).mean(2).sum(1)
-                qf_loss = (xi * component_losses).sum()  # Eq. (5)
-                q_optimizer.zero_grad()
-                qf_loss.backward()
-                q_optimizer.step()
+                critic_weights, variant_stats = variants(batch, lfiw_sampler)
                 critic_updates += 1
+                policy_step = critic_updates % args.policy_frequency == 0  # the actor and targets every few steps
+                window.add({**update(agent, batch, critic_weights, xi, rb, loss_weights, args, policy_step),
+                            **variant_stats})
 
-                # delayed policy update: the actor and all targets every `policy_frequency` critic
-                # updates; the actor's loss is importance-weighted too (Algorithm 1, line 8), LfIW's is not
-                # (its authors' code forbids it; batch.weights are all 1 there)
-                if critic_updates % args.policy_frequency == 0:
-                    qf1.requires_grad_(False)  # the actor's loss needs no gradients of the critics' weights
-                    q1_pi = qf1.q(batch.obs, actor(batch.obs))
-                    actor_loss = -(batch.weights * q1_pi).mean()
-                    actor_optimizer.zero_grad()
-                    actor_loss.backward()
-                    actor_optimizer.step()
-                    qf1.requires_grad_(True)
-                    with torch.no_grad():
-                        soft_update(target_params, online_params, args.tau)
-
-                with torch.no_grad():
-                    # Algorithm 1, line 9: new priorities of the sampled transitions
-                    if rb.prioritized:
-                        sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority)
-                        rb.update_priorities(batch.indices, sigma)
-                    # MaPER's loss weights xi (Sec. 2.2): this update's component losses into the window
-                    loss_weights.add(component_losses)
-
-                    stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": actor_loss.detach(),
-                             "charts/q_estimate": q_values.mean()}
-                    stats.update(zip(error_names, squared.mean((1, 2))))  # unweighted: Figure 1(b)'s curves
-                    if rb.prioritized:
-                        stats["charts/is_weight_mean"] = batch.weights.mean()
-                    if args.replay == "lfiw":
-                        stats.update({"losses/lfiw_loss": lfiw_loss,
-                                      "charts/lfiw_weight_max": critic_weights.max()})
-                    row = torch.stack(list(stats.values()))
-                    window_stats = row if window_stats is None else window_stats.add_(row)
-
-                if loss_weights.steps == args.loss_window:  # end of an update window: new xi, and log
+                if loss_weights.steps == args.loss_window:  # an update window's end: new loss weights xi (Sec. 2.2)
                     xi_values = loss_weights.end_window()
                     xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
-                    window_means = dict(zip(stats, (window_stats / args.loss_window).tolist()))
-                    checkpoint.check_finite(window_means, global_step)  # NaN or inf: diverged, in every mode
-                    for name, value in window_means.items():
-                        writer.add_scalar(name, value, global_step)
-                    for c, value in zip(components, xi_values):
-                        writer.add_scalar(f"charts/xi_{c}", value, global_step)
-                    writer.add_scalar("charts/beta", beta, global_step)
-                    sps = (global_step - learning_start_step) / max(time.time() - learning_start_time, 1e-9)
-                    writer.add_scalar("charts/SPS", sps, global_step)
-                    # the same for gradient steps alone (sampling and priority updates included); the
-                    # read-back of the window's losses above has waited for the device
+                    means = window.means(args.loss_window)  # waits for the device: the timings below are true
+                    sps = (global_step - sps_since[1]) / max(time.time() - sps_since[0], 1e-9)
+                    # gradient steps alone (sampling and priority updates included)
                     gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
-                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
-                    window_stats = None
+                    log_window(writer, global_step, means, {**{f"charts/xi_{c}": v for c, v in zip(components, xi_values)},
+                                                            "charts/beta": beta, "charts/SPS": sps,
+                                                            "charts/gradient_steps_per_second": gps})
             if updates and device.type == "cuda":  # the burst's kernels done before its time is read (once a burst)
                 torch.cuda.synchronize(device)
             train_seconds += time.time() - burst_start if updates else 0.0
@@ -550,7 +563,7 @@ if __name__ == "__main__":
             if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                 evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                       args.gamma)
-                log_evaluation(writer, evaluation, global_step, eval_lines)
+                log_evaluation(writer, evaluation, global_step, print_evaluations)
                 next_eval, last_eval_step = next_eval + args.eval_frequency, global_step
             progress.update(args.num_envs)
             run.save_if_due(iteration)
@@ -560,6 +573,6 @@ if __name__ == "__main__":
         if args.eval_episodes > 0 and last_eval_step != global_step and not run.stop:
             evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,
                                   args.gamma)  # the final policy
-            log_evaluation(writer, evaluation, global_step, eval_lines)
+            log_evaluation(writer, evaluation, global_step, print_evaluations)
             last_eval_step = global_step
     print(f"done: {global_step} steps in {time.time() - start_time:.0f} s, runs/{run_name}", file=sys.stderr)

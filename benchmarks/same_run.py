@@ -4,6 +4,7 @@ prints "identical" for every case and exits 0; otherwise it names the tags that 
 
   git worktree add /tmp/before <commit>
   python benchmarks/same_run.py --baseline /tmp/before
+  python benchmarks/same_run.py --baseline /tmp/before --scripts maper_sac.py    # one script's cases only
 
 Cases: SAC (MaPER; uniform replay with the original critic), TD3 (MaPER; PER), every variant flag of SAC and TD3 at
 least once (LfIW, CE/IE shaping, env noise, separate networks, fixed weights, the real reward in the TD target, the
@@ -66,12 +67,16 @@ def logged(checkout: Path, script: str, flags: list, folder: Path) -> dict:
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the commit to compare with")
+    parser.add_argument("--scripts", nargs="+", choices=sorted({script for script, _ in CASES}),
+                        help="only the cases of these scripts (default: every case)")
     args = parser.parse_args()
     if not all((args.baseline / script).is_file() for script, _ in CASES):
         parser.error(f"{args.baseline} is not a checkout of this repository (no maper_*.py there)")
     different = 0
     with tempfile.TemporaryDirectory() as scratch:
         for i, (script, flags) in enumerate(CASES):
+            if args.scripts and script not in args.scripts:
+                continue
             ours = logged(ROOT, script, flags, Path(scratch) / f"{i}-here")
             theirs = logged(args.baseline, script, flags, Path(scratch) / f"{i}-baseline")
             tags = sorted(set(ours) | set(theirs))

@@ -13,7 +13,6 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from common.checkpoint import Diverged
 from common.sum_tree import SumTree
 
 IS_WEIGHT_NORMS = ("buffer", "batch")
@@ -37,6 +36,11 @@ def host_copy(t: torch.Tensor) -> torch.Tensor:
     """A compact copy of `t` on the CPU, made once: a view would make torch.save write the whole storage, and a GPU
     tensor's trip to the host is already a copy (`.cpu().clone()` would copy it twice)."""
     return t.clone(memory_format=torch.contiguous_format) if t.device.type == "cpu" else t.cpu()
+
+
+class Diverged(ValueError):
+    """A loss, a logged statistic, a parameter or a priority became NaN or infinite: the run has diverged. The
+    scripts end such a run with one line, the state at the error in {script}.error.pt and the good one kept."""
 
 
 class InvalidPriorities(Diverged):

@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.buffer import Diverged  # the algorithm's parts import nothing of this file
+
 FORMAT = 1  # bump when the layout changes; older checkpoints are then refused
 RUN_CONTROL = {  # flags that may differ between a run and its resume: they do not change the algorithm.
     # total_timesteps shortens or extends a run; β's schedule, which depends on it, stays on the horizon of the
@@ -160,11 +162,6 @@ def checksum(state: dict) -> str:
     h = hashlib.sha256()
     _digest({k: v for k, v in state.items() if k != "checksum"}, h)
     return h.hexdigest()
-
-
-class Diverged(ValueError):
-    """A loss, a logged statistic, a parameter or a priority became NaN or infinite: the run has diverged. The
-    scripts end such a run with one line, the state at the error in {script}.error.pt and the good one kept."""
 
 
 def check_finite(values: dict, step: int) -> None:

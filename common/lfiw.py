@@ -22,11 +22,14 @@ makes w^(1/T) / mean(w^(1/T)) = B * softmax(logit / T): no exponential of a raw 
 overflow, and the logistic loss's gradients stay bounded where the ratio is extreme. docs/decisions.md.
 """
 
+import math
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from common.shaping import mlp
+from common.buffer import ReplayBuffer
+from common.networks import mlp
 
 
 class DensityRatio(nn.Module):
@@ -61,3 +64,28 @@ def step(ratio: DensityRatio, optimizer, batch, fast, temperature: float):
     loss.backward()
     optimizer.step()
     return critic_weights, loss.detach()
+
+
+class Sampler:
+    """LfIW as SAC's and TD3's loops use it, built in one place: the fast buffer of the newest transitions (`add`
+    takes every stored transition), the ratio network and its optimizer. `critic_weights(batch)` hands back the
+    critic's weights for the batch, in place of its importance weights, and what to log."""
+
+    def __init__(self, obs_shape: tuple, action_shape: tuple, hidden_sizes, fast_size: int, temperature: float,
+                 batch_size: int, learning_rate: float, device, seed: int):
+        self.fast = ReplayBuffer(fast_size, obs_shape, action_shape, device, seed=seed)
+        self.ratio_net = DensityRatio(math.prod(obs_shape), math.prod(action_shape), hidden_sizes).to(device)
+        self.optimizer = torch.optim.Adam(self.ratio_net.parameters(), lr=learning_rate, fused=True)
+        self.temperature, self.batch_size = temperature, batch_size
+
+    def add(self, *transition) -> None:
+        self.fast.add(*transition)
+
+    def critic_weights(self, batch) -> tuple:
+        """The weights for `batch` (taken before the classifier's step on it) and the statistics to log."""
+        weights, loss = step(self.ratio_net, self.optimizer, batch, self.fast.sample(self.batch_size), self.temperature)
+        return weights, {"losses/lfiw_loss": loss, "charts/lfiw_weight_max": weights.max()}
+
+    def modules(self) -> dict:
+        """The parts a checkpoint saves, by their names there."""
+        return dict(ratio_net=self.ratio_net, ratio_optimizer=self.optimizer)

@@ -14,13 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-
-def mlp(in_dim: int, hidden_sizes, out_dim: int) -> nn.Sequential:
-    layers, width = [], in_dim
-    for size in hidden_sizes:
-        layers += [nn.Linear(width, size), nn.ReLU()]
-        width = size
-    return nn.Sequential(*layers, nn.Linear(width, out_dim))
+from common.networks import mlp
 
 
 def encoder(obs_dim: int) -> nn.Sequential:
@@ -93,3 +87,25 @@ class Incentive(nn.Module):
         error = self._errors(obs, actions, next_obs)[1]
         self.max_error.copy_(torch.maximum(self.max_error, error.max()))
         return error / (self.c * max(step, 1) * self.max_error.clamp_min(1e-12))
+
+
+class Bonus:
+    """A shaping variant as SAC's loop uses it, built in one place: the networks of `kind` (ce or ie) and their
+    optimizer. `step(batch, env_step)` hands back the bonus for the batch's TD target, taken before the networks'
+    own step on the batch, and what to log."""
+
+    def __init__(self, kind: str, obs_dim: int, action_dim: int, eta: float, learning_rate: float, device):
+        self.shaper = (Curiosity(obs_dim, action_dim, eta=eta) if kind == "ce" else Incentive(obs_dim, action_dim)).to(device)
+        self.optimizer = torch.optim.Adam(self.shaper.parameters(), lr=learning_rate, fused=True)
+
+    def step(self, batch, env_step: int) -> tuple:
+        bonus = self.shaper.bonus(batch.obs, batch.actions, batch.next_obs, env_step)
+        loss = self.shaper.loss(batch.obs, batch.actions, batch.next_obs)
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        return bonus, {"losses/shaping_loss": loss.detach(), "charts/shaping_bonus": bonus.mean()}
+
+    def modules(self) -> dict:
+        """The parts a checkpoint saves, by their names there."""
+        return dict(shaper=self.shaper, shaper_optimizer=self.optimizer)

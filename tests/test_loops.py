@@ -23,13 +23,25 @@ def errors_now(script: str, ns: dict, batch, bonus=None):
     args = ns["args"]
     with torch.no_grad():
         if script == "maper_sac.py":
+            alpha = ns["agent"].log_alpha.exp().detach()
             delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
-                                                      ns["alpha"], batch, args.gamma, args.td_reward, bonus)
+                                                      alpha, batch, args.gamma, args.td_reward, bonus)
         else:
             delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"],
                                                       ns["actor_target"], batch, args.gamma, args.td_reward,
                                                       args.policy_noise, args.noise_clip)
     return delta_q, squared
+
+
+def online_params(agent) -> list:
+    """The parameters whose targets the script's soft update moves (TD3: the actor's too), in its order."""
+    actor = [*agent.actor.parameters()] if hasattr(agent, "actor_target") else []
+    return [*actor, *agent.qf1.parameters(), *agent.qf2.parameters()]
+
+
+def target_params(agent) -> list:
+    actor = [*agent.actor_target.parameters()] if hasattr(agent, "actor_target") else []
+    return [*actor, *agent.qf1_target.parameters(), *agent.qf2_target.parameters()]
 
 
 class Recorder:
@@ -47,8 +59,8 @@ class Recorder:
             return
         bonus, shaper = None, None
         if getattr(ns["args"], "reward_shaping", "none") != "none":  # the bonus as the shaping networks give it now
-            bonus = ns["shaper"].bonus(batch.obs, batch.actions, batch.next_obs, ns["global_step"])
-            shaper = [p.detach().clone() for p in ns["shaper"].parameters()]
+            bonus = ns["shaping_bonus"].shaper.bonus(batch.obs, batch.actions, batch.next_obs, ns["global_step"])
+            shaper = [p.detach().clone() for p in ns["shaping_bonus"].shaper.parameters()]
             if self.steps:  # trained once per critic update
                 assert not all(torch.equal(a, b) for a, b in zip(self.steps[-1]["shaper"], shaper))
         rng = torch.get_rng_state()
@@ -57,15 +69,16 @@ class Recorder:
         weights = batch.weights
         if ns["args"].replay == "lfiw":  # LfIW's weights from the ratio network as it is before its step
             with torch.no_grad():
-                weights = common.lfiw.weights(ns["ratio_net"](batch.obs, batch.actions), ns["args"].lfiw_temperature)
-            ratio_params = [p.detach().clone() for p in ns["ratio_net"].parameters()]
+                ratio_net = ns["lfiw_sampler"].ratio_net
+                weights = common.lfiw.weights(ratio_net(batch.obs, batch.actions), ns["args"].lfiw_temperature)
+            ratio_params = [p.detach().clone() for p in ns["lfiw_sampler"].ratio_net.parameters()]
             if self.steps:  # trained once per critic update
                 assert not all(torch.equal(a, b) for a, b in zip(self.steps[-1]["ratio"], ratio_params))
         self.separate_model = ns["qf1"].model is not None
         step = dict(batch=batch, weights=weights, bonus=bonus, shaper=shaper, delta_q=delta_q, squared=squared, xi=ns["xi"].clone(),
                     ratio=ratio_params if ns["args"].replay == "lfiw" else None,
-                    online=[p.detach().clone() for p in ns["online_params"]],
-                    target=[p.detach().clone() for p in ns["target_params"]],
+                    online=[p.detach().clone() for p in online_params(ns["agent"])],
+                    target=[p.detach().clone() for p in target_params(ns["agent"])],
                     actor=[p.detach().clone() for p in ns["actor"].parameters()], critic_updates=ns["critic_updates"])
         if self.steps:
             self.check_target_update(self.steps[-1], step, ns)
@@ -316,12 +329,13 @@ class MBPORecorder:
         args, now = ns["args"], torch.get_rng_state()
         torch.set_rng_state(self.rng)  # as it was when the loop computed its errors
         with torch.no_grad():
+            alpha = ns["agent"].log_alpha.exp().detach()
             delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
-                                                      ns["alpha"], ns["batch"], args.gamma, args.td_reward)
+                                                      alpha, ns["batch"], args.gamma, args.td_reward)
         torch.set_rng_state(now)
         step = dict(batch=ns["batch"], delta_q=delta_q, squared=squared, xi=ns["xi"].clone(), n_real=ns["n_real"],
-                    online=[p.detach().clone() for p in ns["online_params"]],
-                    target=[p.detach().clone() for p in ns["target_params"]])
+                    online=[p.detach().clone() for p in online_params(ns["agent"])],
+                    target=[p.detach().clone() for p in target_params(ns["agent"])])
         if self.previous is not None:  # theta' += tau (theta - theta') after every step
             for old_target, new_target, online in zip(self.previous["target"], step["target"], step["online"]):
                 torch.testing.assert_close(new_target, old_target + args.tau * (online - old_target), **TOLERANCE)
@@ -356,10 +370,10 @@ def install_mbpo(monkeypatch, recorder: MBPORecorder):
     adam_step = torch.optim.Adam.step
 
     def recording_step(self, *a, **kw):
-        ns = sys.modules["__main__"].__dict__
-        if self is ns.get("q_optimizer"):
+        agent = sys.modules["__main__"].__dict__.get("agent")
+        if agent and self is agent.q_optimizer:
             recorder.on_critic_step(self)
-        if self in (ns.get("q_optimizer"), ns.get("actor_optimizer"), ns.get("alpha_optimizer")):
+        if agent and self in (agent.q_optimizer, agent.actor_optimizer, agent.alpha_optimizer):
             recorder.gradients.append([p.grad.clone() for group in self.param_groups for p in group["params"]])
         return adam_step(self, *a, **kw)
 
