@@ -184,14 +184,6 @@ def test_a_run_checkpointed_on_a_gpu_resumes_on_the_cpu_with_one_line(tmp_path):
     assert "Traceback" not in result.stderr and "done: 400 steps" in result.stderr
 
 
-def _line_of(script: str, *fragments: str) -> str:
-    """The counter's name for the module-level line of `script` that holds every fragment."""
-    lines = (ROOT / script).read_text().splitlines()
-    found = [i + 1 for i, line in enumerate(lines) if all(f in line for f in fragments)]
-    assert len(found) == 1, (script, fragments, found)
-    return f"{script}:line {found[0]}"
-
-
 @pytest.mark.parametrize("replay,heads", [("uniform", "none"), ("maper", "both")])  # per reads back as maper does
 def test_mbpos_sac_update_reads_back_only_the_new_priorities(tmp_path, replay, heads):
     """MBPO's SAC update (tests/test_mbpo.py's smoke run with 4 updates per step: 1,600 updates, 400 env steps after
@@ -206,7 +198,7 @@ def test_mbpos_sac_update_reads_back_only_the_new_priorities(tmp_path, replay, h
         run_in_process("maper_mbpo.py", tmp_path, *flags, "--eval-episodes", "0", "--run-name", "s",
                        "--replay", replay, "--model-heads", heads)
     per_update = {site for site, n in counter.sites.items() if n >= 1600}
-    readback = _line_of("maper_mbpo.py", "sigma = priorities(", ".cpu().numpy()")
+    readback = "maper_mbpo.py:update"  # its one read-back: sigma = priorities(...).cpu().numpy()
     assert per_update == (set() if replay == "uniform" else {readback}), counter.sites.most_common(8)
     assert counter.sites[readback] == (0 if replay == "uniform" else 2 * 1600)
 
