@@ -67,9 +67,11 @@ class Args:
 
     # Algorithm: MBPO with the paper's Table B.2 settings (Janner et al.'s, less the PER exponents)
     env_id: str = "Hopper-v5"
-    """an env with a termination function here: Hopper, Walker2d, HalfCheetah, Humanoid, Ant, InvertedPendulum (MuJoCo -v4/-v5), Pendulum-v1"""
+    """an env with a termination function here: Hopper, Walker2d, HalfCheetah, Humanoid, Ant, InvertedPendulum
+    (MuJoCo -v4/-v5), Pendulum-v1"""
     epochs: Optional[int] = None
-    """epochs of --steps-per-epoch env steps, the first ones of random actions included (default per env: Hopper 125, Walker2d 300, Humanoid 300, HalfCheetah 400, ...)"""
+    """epochs of --steps-per-epoch env steps, the first ones of random actions included (default per env: Hopper
+    125, Walker2d 300, Humanoid 300, HalfCheetah 400, ...)"""
     total_timesteps: Optional[int] = None
     """total environment steps; overrides --epochs"""
     steps_per_epoch: int = 1000
@@ -97,7 +99,8 @@ class Args:
     alpha: float = 1.0
     """initial (with --autotune) or fixed entropy temperature (1: MBPO's softlearning starts log alpha at 0)"""
     target_entropy: Optional[float] = None
-    """entropy target of the temperature (default MBPO's per env: Hopper -1, Walker2d -3, HalfCheetah -3, Ant -4, Humanoid -2; else -dim(A))"""
+    """entropy target of the temperature (default MBPO's per env: Hopper -1, Walker2d -3, HalfCheetah -3, Ant -4,
+    Humanoid -2; else -dim(A))"""
 
     # The dynamics model: a probabilistic ensemble trained on all real data
     ensemble_size: int = 7
@@ -123,7 +126,8 @@ class Args:
     rollouts_per_step: int = 400
     """model rollouts per environment step: each batch starts --rollouts-per-step x --model-train-frequency of them"""
     rollout_schedule: Optional[tuple[int, int, int, int]] = None
-    """epoch_a epoch_b h_a h_b: the horizon goes from h_a to h_b over epochs a..b (default: Hopper 20 100 1 15, Humanoid 20 300 1 25, else 1)"""
+    """epoch_a epoch_b h_a h_b: the horizon goes from h_a to h_b over epochs a..b (default: Hopper 20 100 1 15,
+    Humanoid 20 300 1 25, else 1)"""
     model_retain_epochs: int = 1
     """epochs of rollouts the model pool holds"""
 
@@ -190,7 +194,8 @@ def _inverted_pendulum(s):
 
 TERMINATION = {"Hopper": _hopper, "Walker2d": _walker2d, "HalfCheetah": _never, "Humanoid": _humanoid,
                "Ant": _ant, "InvertedPendulum": _inverted_pendulum, "Pendulum": _never}
-SUPPORTED = {f"{name}-v{v}": name for name in TERMINATION if name != "Pendulum" for v in (4, 5)} | {"Pendulum-v1": "Pendulum"}
+SUPPORTED = {f"{name}-v{v}": name for name in TERMINATION if name != "Pendulum" for v in (4, 5)}
+SUPPORTED["Pendulum-v1"] = "Pendulum"
 # per env: epochs, SAC updates per step, rollout schedule, target entropy, model width, PER (alpha, beta0).
 # Table B.2 where it says; MBPO's configs for the target entropies; ours for the envs the paper omits.
 ENV_DEFAULTS = {
@@ -213,7 +218,8 @@ def resolve_defaults(args: Args) -> Args:
     """Fill the per-env defaults (Table B.2) into the arguments left unset."""
     if args.env_id not in SUPPORTED:
         if args.env_id.startswith("ALE/") or "NoFrameskip" in args.env_id:
-            fail(f"{args.env_id} is an Atari game; MBPO needs a continuous-control env. Atari games are for maper_rainbow.py")
+            fail(f"{args.env_id} is an Atari game; MBPO needs a continuous-control env. Atari games are for "
+                 "maper_rainbow.py")
         fail(f"maper_mbpo.py has no termination function for {args.env_id!r}, so its model rollouts could not "
              f"stop where the env does. Supported: {', '.join(sorted(SUPPORTED))}. "
              "For other continuous-control envs use maper_sac.py")
@@ -241,12 +247,10 @@ def check_args(args: Args):
     not_finite = [name for name, value in asdict(args).items() if isinstance(value, float) and not math.isfinite(value)]
     if not_finite:  # tyro reads "inf" and "nan" as floats; no flag of this script means anything by them
         fail(f"--{not_finite[0].replace('_', '-')} must be a finite number")
-    positive = dict(total_timesteps=args.total_timesteps, steps_per_epoch=args.steps_per_epoch, buffer_size=args.buffer_size,
-                    batch_size=args.batch_size, updates_per_step=args.updates_per_step, ensemble_size=args.ensemble_size,
-                    num_elites=args.num_elites, model_batch_size=args.model_batch_size, model_patience=args.model_patience,
-                    model_train_frequency=args.model_train_frequency, rollouts_per_step=args.rollouts_per_step,
-                    model_retain_epochs=args.model_retain_epochs, loss_window=args.loss_window)
-    bad = [f"--{k.replace('_', '-')}" for k, v in positive.items() if v < 1]
+    positive = ["total_timesteps", "steps_per_epoch", "buffer_size", "batch_size", "updates_per_step", "ensemble_size",
+                "num_elites", "model_batch_size", "model_patience", "model_train_frequency", "rollouts_per_step",
+                "model_retain_epochs", "loss_window"]
+    bad = [f"--{name.replace('_', '-')}" for name in positive if getattr(args, name) < 1]
     if bad:
         fail(f"{', '.join(bad)} must be positive")
     if args.num_elites > args.ensemble_size:
@@ -254,7 +258,8 @@ def check_args(args: Args):
     if args.learning_starts < 2:
         fail("--learning-starts must be >= 2: the model needs real data to train and to hold out")
     if args.learning_starts >= args.total_timesteps:
-        fail(f"--learning-starts {args.learning_starts} leaves no training steps in --total-timesteps {args.total_timesteps}")
+        fail(f"--learning-starts {args.learning_starts} leaves no training steps in --total-timesteps "
+             f"{args.total_timesteps}")
     if not 0 <= args.real_ratio <= 1:
         fail(f"--real-ratio must lie in [0, 1], got {args.real_ratio}")
     a, b, h_a, h_b = args.rollout_schedule
@@ -264,7 +269,7 @@ def check_args(args: Args):
         fail("need 0 < --model-holdout-ratio < 1 and --model-max-holdout >= 1")
     if args.model_max_epochs is not None and args.model_max_epochs < 1:
         fail("--model-max-epochs must be >= 1")
-    if not args.hidden_sizes or min(args.hidden_sizes) < 1 or not args.model_hidden_sizes or min(args.model_hidden_sizes) < 1:
+    if min(args.hidden_sizes, default=0) < 1 or min(args.model_hidden_sizes, default=0) < 1:
         fail("--hidden-sizes and --model-hidden-sizes need at least one positive layer width")
     if not (0 <= args.gamma <= 1 and 0 < args.tau <= 1 and args.learning_rate > 0 and args.model_learning_rate > 0):
         fail("need 0 <= --gamma <= 1, 0 < --tau <= 1 and positive learning rates")
@@ -566,12 +571,12 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor, alpha, batch, gamma: 
             reward = 0.5 * (r1 + r2)
         target = reward + gamma * (1.0 - batch.terminations) * v_next
     delta_q = torch.stack([q1, q2]) - target
-    squared = [delta_q.square()]
+    squared_errors = [delta_q.square()]
     if r1 is not None:  # delta_R = R_hat(s, a) - r
-        squared.append((torch.stack([r1, r2]) - batch.rewards).square())
+        squared_errors.append((torch.stack([r1, r2]) - batch.rewards).square())
     if s1 is not None:  # delta_T = T(s, a) - s', its square averaged over state dimensions
-        squared.append(torch.stack([(s1 - batch.next_obs).square().mean(1), (s2 - batch.next_obs).square().mean(1)]))
-    return delta_q, torch.stack(squared), q1
+        squared_errors.append(torch.stack([(s - batch.next_obs).square().mean(1) for s in (s1, s2)]))
+    return delta_q, torch.stack(squared_errors), q1
 
 
 @torch.no_grad()
@@ -580,13 +585,13 @@ def soft_update(target_params, online_params, tau: float) -> None:
     torch._foreach_lerp_(target_params, online_params, tau)
 
 
-def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
+def priorities(delta_q, squared_errors, xi, replay: str, per_priority: str = "abs"):
     """Raw priority sigma_i per sampled transition, averaged over the twin critics.
     PER: |delta_Q| (Schaul et al.) or delta_Q^2, Eq. (10)'s TD part alone. MaPER, Eq. (10): sum_k xi_k * squared
     error of component k."""
     if replay == "per":
-        return (delta_q.abs() if per_priority == "abs" else squared[0]).mean(0)
-    return (xi[:, None] * squared.mean(1)).sum(0)
+        return (delta_q.abs() if per_priority == "abs" else squared_errors[0]).mean(0)
+    return (xi[:, None] * squared_errors.mean(1)).sum(0)
 
 
 @dataclass
@@ -625,9 +630,9 @@ def update(agent: Agent, batch, xi, rb, pool, n_real: int, loss_weights, args) -
     qf1, qf2, actor, w = agent.qf1, agent.qf2, agent.actor, batch.weights
     alpha = agent.log_alpha.exp().detach()
     # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
-    delta_q, squared, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha, batch,
+    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha, batch,
                                                args.gamma, args.td_reward)
-    component_losses = (w * squared).mean(2).sum(1)
+    component_losses = (w * squared_errors).mean(2).sum(1)
     qf_loss = (xi * component_losses).sum()  # Eq. (5)
     optimizer_step(agent.q_optimizer, qf_loss)
 
@@ -649,14 +654,15 @@ def update(agent: Agent, batch, xi, rb, pool, n_real: int, loss_weights, args) -
         soft_update([*agent.qf1_target.parameters(), *agent.qf2_target.parameters()],
                     [*qf1.parameters(), *qf2.parameters()], args.tau)
         if args.replay != "uniform":  # Algorithm 1, line 9: the new priorities, Eq. (10), each pool its own slots
-            sigma = priorities(delta_q, squared, xi, args.replay, args.per_priority).cpu().numpy()
+            sigma = priorities(delta_q, squared_errors, xi, args.replay, args.per_priority).cpu().numpy()
             if n_real:
                 rb.update_priorities(batch.indices[:n_real], sigma[:n_real])
             if n_real < len(sigma):
                 pool.update_priorities(batch.indices[n_real:], sigma[n_real:])
         loss_weights.add(component_losses)  # MaPER's loss weights (Sec. 2.2): this step's losses into the window
         stats.update({"losses/alpha": agent.log_alpha.exp(), "charts/q_estimate": q_values.mean()})
-        stats.update(zip([ERROR_TAGS[c] for c in qf1.components], squared.mean((1, 2))))  # unweighted: Figure 1(b)
+        # unweighted, averaged over the twins: Figure 1(b)'s curves
+        stats.update(zip([ERROR_TAGS[c] for c in qf1.components], squared_errors.mean((1, 2))))
         if args.replay != "uniform":
             stats["charts/is_weight_mean"] = w.mean()
     return stats
@@ -695,7 +701,8 @@ if __name__ == "__main__":
     obs_shape, action_shape = env.observation_space.shape, env.action_space.shape
     obs_dim, action_dim = int(np.prod(obs_shape)), int(np.prod(action_shape))
 
-    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
+    heads = dict(reward_head=args.model_heads in ("both", "reward"),
+                 transition_head=args.model_heads in ("both", "transition"))
     actor = Actor(obs_dim, env.action_space, args.hidden_sizes).to(device)
     qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
     qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
@@ -706,7 +713,7 @@ if __name__ == "__main__":
     log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
     # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
     agent = Agent(actor, qf1, qf2, qf1_target, qf2_target, log_alpha,
-                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.learning_rate, fused=True),
+                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], args.learning_rate, fused=True),
                   actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
                   alpha_optimizer=torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True),
                   target_entropy=-float(action_dim) if args.target_entropy is None else args.target_entropy)
@@ -722,7 +729,8 @@ if __name__ == "__main__":
                        is_weight_norm=args.is_weight_norm)
     rb = ReplayBuffer(args.buffer_size, obs_shape, action_shape, device, seed=args.seed, **prioritized)
     h = resumed["horizon"] if resumed else horizon(args.rollout_schedule, 0)
-    pool = ReplayBuffer(model_pool_capacity(args, h), obs_shape, action_shape, device, seed=args.seed + 1, **prioritized)
+    pool = ReplayBuffer(model_pool_capacity(args, h), obs_shape, action_shape, device, seed=args.seed + 1,
+                        **prioritized)
     n_real = int(args.batch_size * args.real_ratio)
     n_model = args.batch_size - n_real
     components = qf1.components  # the loss weights' components, in the order of `squared`: q, then r and t when on
@@ -733,10 +741,15 @@ if __name__ == "__main__":
     epoch_updates = 0
     modules = dict(agent.modules(), model=model, model_optimizer=model_optimizer)
 
-    def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
-        return dict(real_pool=rb.rng, real_pool_indices=rb.index_rng, model_pool=pool.rng,
-                    model_pool_indices=pool.index_rng, model=model_rng, action_space=env.action_space.np_random,
-                    env=env.np_random)
+    # what every checkpoint holds besides the loop's state (common/checkpoint.py), the pools and random generators
+    # looked up when used (the model pool is replaced as the horizon grows; seeding an env replaces its generator)
+    parts = checkpoint.RunParts(
+        "maper_mbpo.py", args, run_name, device, path=checkpoint_path, modules=modules, loss_weights=loss_weights,
+        save_buffers=args.save_buffer,
+        buffers=lambda: dict(real_pool=(rb, "real pool"), model_pool=(pool, "model pool")),
+        generators=lambda: dict(real_pool=rb.rng, real_pool_indices=rb.index_rng, model_pool=pool.rng,
+                                model_pool_indices=pool.index_rng, model=model_rng,
+                                action_space=env.action_space.np_random, env=env.np_random))
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
     start_step, last_eval_step = 0, None
@@ -744,8 +757,7 @@ if __name__ == "__main__":
     # resumed without the pools, that many steps after the checkpoint (refilled by the policy)
     first_update_after = args.learning_starts
     if resumed:  # everything the loop depends on, as it was after env step `start_step`
-        xi, window.sums = checkpoint.restore(resumed, "maper_mbpo.py", args.resume, modules, loss_weights, device,
-                                              dict(real_pool=(rb, "real pool"), model_pool=(pool, "model pool")))
+        xi, window.sums = parts.restore(resumed)
         with torch.no_grad():
             log_alpha.copy_(resumed["log_alpha"])
         elites = resumed["elites"].to(device)
@@ -761,17 +773,9 @@ if __name__ == "__main__":
 
     def save_checkpoint(global_step: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after env step `global_step` (docs/usage.md: Checkpoints)."""
-        if path == checkpoint_path:  # never a diverged state as the good one
-            checkpoint.check_finite_parameters(modules, global_step)
-        state = {name: module.state_dict() for name, module in modules.items()}
-        checkpoint.save(dict(state, script="maper_mbpo.py", args=asdict(args), run_name=run_name, global_step=global_step,
-                             last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(), seconds=dict(seconds),
-                             epoch_updates=epoch_updates, loss_weights=loss_weights.state_dict(),
-                             log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(), window_stats=window.sums,
-                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
-                             rollout_gen=rollout_gen.get_state(),
-                             real_pool=rb.state_dict() if args.save_buffer else None,
-                             model_pool=pool.state_dict() if args.save_buffer else None), path)
+        parts.save(path, global_step, last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(),
+                   seconds=dict(seconds), epoch_updates=epoch_updates, log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(),
+                   window_stats=window.sums, beta_horizon=beta_horizon, rollout_gen=rollout_gen.get_state())
 
     if args.track:
         import wandb
@@ -780,11 +784,12 @@ if __name__ == "__main__":
                    config=vars(args), name=run_name, save_code=True)
     # a resumed run drops whatever its earlier run logged after the checkpoint
     writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
 
     start_time, sps_since = time.time(), None  # sps_since: (time, env step) before the first learning step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
-        obs, _ = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
+        obs, _ = checkpoint.reset_as_saved(env.reset, resumed["rng"], parts.generators)  # docs/usage.md: Checkpoints
     else:
         obs, _ = env.reset(seed=args.seed)
     progress = tqdm(total=args.total_timesteps, initial=start_step, unit="step", mininterval=2.0, disable=None)
@@ -806,13 +811,14 @@ if __name__ == "__main__":
                 n = len(rb)
                 inputs = torch.cat([rb.obs[:n], rb.actions[:n]], 1)
                 targets = torch.cat([rb.rewards[:n, None], rb.next_obs[:n] - rb.obs[:n]], 1)
-                elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets, args, model_rng)
+                elites, train_nll, holdout_mse, model_epochs = train_model(model, model_optimizer, inputs, targets,
+                                                                           args, model_rng)
                 t1 = time.time()
                 if horizon(args.rollout_schedule, epoch) != h:
                     h = horizon(args.rollout_schedule, epoch)
                     pool = resized(pool, model_pool_capacity(args, h))
-                rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h, terminal_fn,
-                        rollout_gen)
+                rollout(model, elites, actor, rb, pool, args.rollouts_per_step * args.model_train_frequency, h,
+                        terminal_fn, rollout_gen)
                 if device.type == "cuda":  # the rollouts' kernels done before their time is read
                     torch.cuda.synchronize(device)
                 seconds["model_training"] += t1 - t0
@@ -855,8 +861,8 @@ if __name__ == "__main__":
                     xi = torch.as_tensor(xi_values, dtype=torch.float32, device=device)
                     means = window.means(args.loss_window)  # waits for the device: the timing below is true
                     sps = (global_step - sps_since[1]) / max(time.time() - sps_since[0], 1e-9)
-                    log_window(writer, global_step, means, {**{f"charts/xi_{c}": v for c, v in zip(components, xi_values)},
-                                                            "charts/beta": beta, "charts/SPS": sps})
+                    xi_tags = {f"charts/xi_{c}": value for c, value in zip(components, xi_values)}
+                    log_window(writer, global_step, means, {**xi_tags, "charts/beta": beta, "charts/SPS": sps})
             if updates and device.type == "cuda":  # the updates' kernels done before their time is read (once a step)
                 torch.cuda.synchronize(device)
             seconds["sac_updates"] += time.time() - t0 if updates else 0.0
@@ -865,7 +871,8 @@ if __name__ == "__main__":
                 for name, value in seconds.items():  # wall-clock of this epoch's parts
                     writer.add_scalar(f"time/{name}_s", value, global_step)
                 if epoch_updates:  # SAC updates alone, sampling and priority updates included
-                    writer.add_scalar("charts/gradient_steps_per_second", epoch_updates / seconds["sac_updates"], global_step)
+                    gps = epoch_updates / seconds["sac_updates"]
+                    writer.add_scalar("charts/gradient_steps_per_second", gps, global_step)
                 seconds, epoch_updates = dict.fromkeys(seconds, 0.0), 0
             if args.eval_episodes > 0 and next_eval is not None and global_step >= next_eval:
                 evaluation = evaluate(actor, qf1, qf2, eval_env, args.eval_episodes, args.seed + 10_000, device,

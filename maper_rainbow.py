@@ -8,7 +8,8 @@ import signal
 import sys
 
 if __name__ == "__main__":  # Ctrl-C during the imports (seconds) or start-up: one line, not their traceback
-    signal.signal(signal.SIGINT, lambda *_: sys.exit("maper_rainbow.py: interrupted by Ctrl-C outside the training loop"))
+    signal.signal(signal.SIGINT,
+                  lambda *_: sys.exit("maper_rainbow.py: interrupted by Ctrl-C outside the training loop"))
 import math
 import os
 import random
@@ -68,7 +69,8 @@ class Args:
 
     # Algorithm: data-efficient Rainbow with the paper's Table B.1 settings, on the Atari 100k protocol
     env_id: str = "ALE/Pong-v5"
-    """an Atari game: ALE/<Game>-v5 or <Game>NoFrameskip-v4 (run with no sticky actions and 30 no-op starts either way)"""
+    """an Atari game: ALE/<Game>-v5 or <Game>NoFrameskip-v4 (run with no sticky actions and 30 no-op starts either
+    way)"""
     total_timesteps: int = 100_000
     """agent steps (4 frames each): 100,000 is Atari 100k"""
     buffer_size: int = 1_000_000
@@ -116,10 +118,10 @@ class Args:
     loss_weighting: Literal["dynamic", "fixed"] = "dynamic"
     """dynamic loss weights xi (magnitude scales and DWA) or all xi = 1"""
     reward_error: Literal["sample", "paper"] = "sample"
-    """MaCN's reward error: per sample, delta_R^2 = (R_hat_i - G_i)^2 (Eq. (10), docs/decisions.md), or as the paper's own
-    Rainbow code computes it, 1/2 sum_j (R_hat_i - G_j)^2 over the batch (its (B, 1) prediction minus the (B,)
-    returns broadcasts: the head learns the batch's mean return; docs/decisions.md). `paper` is for comparisons
-    with that code only"""
+    """MaCN's reward error: per sample, delta_R^2 = (R_hat_i - G_i)^2 (Eq. (10), docs/decisions.md), or as the
+    paper's own Rainbow code computes it, 1/2 sum_j (R_hat_i - G_j)^2 over the batch (its (B, 1) prediction minus
+    the (B,) returns broadcasts: the head learns the batch's mean return; docs/decisions.md). `paper` is for
+    comparisons with that code only"""
     td_reward: Literal["model", "real"] = "real"
     """n-step return in the TD target: the real one (the paper's choice for Rainbow) or MaCN's prediction (detached)"""
     per_alpha: float = 0.5
@@ -135,8 +137,9 @@ class Args:
     loss_window: int = 64
     """gradient steps per update window of the dynamic loss weights"""
     loss_scale_cap: bool = True
-    """cap each model loss's magnitude scale so that its gradient on the CNN is no larger than the C51 loss's (docs/decisions.md:
-    on sparse games the window-0 scales let the reward loss swamp the C51 loss); --no-loss-scale-cap: the SAC/TD3 rule"""
+    """cap each model loss's magnitude scale so that its gradient on the CNN is no larger than the C51 loss's
+    (docs/decisions.md: on sparse games the window-0 scales let the reward loss swamp the C51 loss);
+    --no-loss-scale-cap: the SAC/TD3 rule"""
 
     # Evaluation
     eval_frequency: int = 0
@@ -211,7 +214,8 @@ def check_env(env_id: str):
         hint = "continuous-control envs are for maper_sac.py, maper_td3.py and maper_mbpo.py"
         if f"{game}NoFrameskip-v4" in gym.registry:  # e.g. Pong-v4: a random frame skip and sticky actions
             hint = f"use ALE/{game}-v5 or {game}NoFrameskip-v4"
-        fail(f"{env_id} is not an Atari game id that maper_rainbow.py takes (ALE/<Game>-v5 or <Game>NoFrameskip-v4); {hint}")
+        fail(f"{env_id} is not an Atari game id that maper_rainbow.py takes (ALE/<Game>-v5 or "
+             f"<Game>NoFrameskip-v4); {hint}")
     try:
         gym.spec(env_id)
     except gym.error.Error as e:
@@ -257,7 +261,8 @@ class FrameReplay:
                  eps: float = 1e-6, seed: Optional[int] = None, is_weight_norm: str = "batch"):
         self.capacity, self.n_step, self.gamma, self.device = capacity, n_step, gamma, device
         self.prioritized, self.alpha, self.eps, self.is_weight_norm = prioritized, alpha, eps, is_weight_norm
-        self.frames = torch.empty((capacity, 84, 84), dtype=torch.uint8, device=device)  # CPU: pages fill as used; GPU: all at once
+        # CPU: its pages fill as they are used; GPU: all at once
+        self.frames = torch.empty((capacity, 84, 84), dtype=torch.uint8, device=device)
         self.actions = np.zeros(capacity, np.int64)
         self.rewards = np.zeros(capacity, np.float32)
         self.terminals = np.zeros(capacity, bool)
@@ -288,7 +293,8 @@ class FrameReplay:
     def _complete(self, slots: np.ndarray):
         """These slots' windows are complete: they enter the tree with the largest priority so far."""
         if len(slots):
-            self.tree.update(slots % self.capacity, np.full(len(slots), self.max_sigma**self.alpha if self.prioritized else 1.0))
+            priority = self.max_sigma**self.alpha if self.prioritized else 1.0
+            self.tree.update(slots % self.capacity, np.full(len(slots), priority))
 
     def add(self, frame, action: int, reward: float, terminal: bool, end: bool, final_frame=None):
         """One agent step from state s_t (whose newest frame is `frame`); at an episode end also the
@@ -310,8 +316,9 @@ class FrameReplay:
         """The written slots, their priorities (the tree's filled leaves) and the positions, as CPU tensors (for a
         checkpoint). The frames are copied: a view would make torch.save write the whole storage (7 GB for 1e6)."""
         n = self.size
-        return dict(capacity=self.capacity, pos=self.pos, size=n, episode_step=self.episode_step, max_sigma=self.max_sigma,
-                    frames=host_copy(self.frames[:n]), leaves=torch.from_numpy(self.tree.leaves(n)),
+        return dict(capacity=self.capacity, pos=self.pos, size=n, episode_step=self.episode_step,
+                    max_sigma=self.max_sigma, frames=host_copy(self.frames[:n]),
+                    leaves=torch.from_numpy(self.tree.leaves(n)),
                     **{name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in self.ARRAYS})
 
     def load_state_dict(self, state: dict) -> None:
@@ -325,7 +332,8 @@ class FrameReplay:
             self.tree.load_leaves(state["leaves"].numpy())
         else:  # an older checkpoint: the whole trees
             self.tree.sums[:], self.tree.mins[:] = state["sums"].numpy(), state["mins"].numpy()
-        self.pos, self.size, self.episode_step, self.max_sigma = state["pos"], n, state["episode_step"], state["max_sigma"]
+        self.pos, self.size = state["pos"], n
+        self.episode_step, self.max_sigma = state["episode_step"], state["max_sigma"]
 
     def start_new_episode(self) -> None:
         """The open episode is cut without its last frame (after a resume): its last n transitions, whose
@@ -355,7 +363,8 @@ class FrameReplay:
             weights = importance_weights(self.tree[slots], self.tree.min, beta, self.is_weight_norm)
         else:
             weights = np.ones(batch_size)
-        return NStepBatch(*self.transitions(slots), torch.as_tensor(weights, dtype=torch.float32, device=self.device), slots)
+        weights = torch.as_tensor(weights, dtype=torch.float32, device=self.device)
+        return NStepBatch(*self.transitions(slots), weights, slots)
 
     def transitions(self, slots: np.ndarray):
         """States, actions, n-step returns, discounts and bootstrap states of these slots."""
@@ -380,8 +389,9 @@ class FrameReplay:
         sigma = np.asarray(sigma.detach().cpu().numpy() if isinstance(sigma, torch.Tensor) else sigma, np.float64)
         bad = ~np.isfinite(sigma) | (sigma < 0)
         if bad.any():
-            raise InvalidPriorities(f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), e.g. "
-                             f"{sigma[bad][:3].tolist()}: the network has diverged; try a lower --learning-rate")
+            raise InvalidPriorities(f"refusing to store {int(bad.sum())} invalid priorities (NaN, inf or negative), "
+                                    f"e.g. {sigma[bad][:3].tolist()}: the network has diverged; try a lower "
+                                    "--learning-rate")
         raw = sigma + self.eps
         self.max_sigma = max(self.max_sigma, float(raw.max()))
         self.tree.update(slots, raw**self.alpha)
@@ -461,7 +471,8 @@ class MaCN(nn.Module):
         """R_hat(s, a) (B,) or None and phi_hat(s_{t+n}) (B, 576) or None."""
         if self.model is None:
             return None, None
-        out = self.model(phi if self.linear_model else torch.cat([phi, F.one_hot(actions, self.num_actions).float()], 1))
+        inputs = phi if self.linear_model else torch.cat([phi, F.one_hot(actions, self.num_actions).float()], 1)
+        out = self.model(inputs)
         r_hat = out[:, 0] if self.reward_head else None
         phi_hat = out[:, int(self.reward_head):] if self.transition_head else None
         return r_hat, phi_hat
@@ -611,7 +622,8 @@ def evaluate(q_network, env, episodes: int, seed: int, support, device, epsilon:
         stack[-1] = frame
         done, total, steps, t0 = False, 0.0, 0, time.time()
         while not done:
-            action = int(rng.integers(num_actions)) if rng.random() < epsilon else act(q_network, stack, support, device)
+            explore = rng.random() < epsilon
+            action = int(rng.integers(num_actions)) if explore else act(q_network, stack, support, device)
             frame, reward, terminated, truncated, _ = env.step(action)
             stack = np.roll(stack, -1, 0)
             stack[-1] = frame
@@ -652,7 +664,8 @@ if __name__ == "__main__":
                                             episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
 
     num_actions = int(env.action_space.n)
-    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"))
+    heads = dict(reward_head=args.model_heads in ("both", "reward"),
+                 transition_head=args.model_heads in ("both", "transition"))
     q_network = MaCN(num_actions, args, **heads).to(device)
     target_network = MaCN(num_actions, args, **heads).to(device)
     target_network.load_state_dict(q_network.state_dict())
@@ -666,10 +679,12 @@ if __name__ == "__main__":
                                       cap_scales=args.loss_scale_cap)
     xi = torch.ones(len(components), device=device)
     window = WindowSums()  # the logged statistics, summed on the device over each update window and read once a window
-    modules = agent.modules()
-
-    def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
-        return dict(replay=rb.rng, action_space=env.action_space.np_random, env=env.np_random)
+    # what every checkpoint holds besides the loop's state (common/checkpoint.py), the replay and random generators
+    # looked up when used (seeding an env or a space replaces its generator)
+    parts = checkpoint.RunParts(
+        "maper_rainbow.py", args, run_name, device, path=checkpoint_path, modules=agent.modules(),
+        loss_weights=loss_weights, save_buffers=args.save_buffer, buffers=lambda: dict(replay=(rb, "frame replay")),
+        generators=lambda: dict(replay=rb.rng, action_space=env.action_space.np_random, env=env.np_random))
 
     next_eval = args.eval_frequency if args.eval_frequency > 0 else None
     start_step, updates, train_seconds, last_eval_step = 0, 0, 0.0, None
@@ -677,8 +692,7 @@ if __name__ == "__main__":
     # resumed without the replay, that many steps after the checkpoint (refilled by the policy)
     first_update_after = args.learning_starts
     if resumed:  # everything the loop depends on, as it was after agent step `start_step`
-        xi, window.sums = checkpoint.restore(resumed, "maper_rainbow.py", args.resume, modules, loss_weights, device,
-                                              dict(replay=(rb, "frame replay")))
+        xi, window.sums = parts.restore(resumed)
         if resumed["replay"] is not None:
             rb.start_new_episode()  # (a fresh episode begins below)
         start_step, updates, train_seconds = resumed["global_step"], resumed["updates"], resumed["train_seconds"]
@@ -692,14 +706,8 @@ if __name__ == "__main__":
 
     def save_checkpoint(global_step: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after agent step `global_step` (docs/usage.md: Checkpoints)."""
-        if path == checkpoint_path:  # never a diverged state as the good one
-            checkpoint.check_finite_parameters(modules, global_step)
-        state = {name: module.state_dict() for name, module in modules.items()}
-        checkpoint.save(dict(state, script="maper_rainbow.py", args=asdict(args), run_name=run_name,
-                             global_step=global_step, updates=updates, train_seconds=train_seconds,
-                             last_eval_step=last_eval_step, loss_weights=loss_weights.state_dict(), xi=xi.cpu(),
-                             window_stats=window.sums, rng=checkpoint.rng_states(device, **generators()),
-                             beta_horizon=beta_horizon, replay=rb.state_dict() if args.save_buffer else None), path)
+        parts.save(path, global_step, updates=updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
+                   xi=xi.cpu(), window_stats=window.sums, beta_horizon=beta_horizon)
 
     if args.track:
         import wandb
@@ -708,11 +716,13 @@ if __name__ == "__main__":
                    config=vars(args), name=run_name, save_code=True)
     # a resumed run drops whatever its earlier run logged after the checkpoint
     writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
 
     start_time, sps_since = time.time(), None  # sps_since: (time, agent step) before the first gradient step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
-        frame, info = checkpoint.reset_as_saved(env.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
+        # docs/usage.md: Checkpoints
+        frame, info = checkpoint.reset_as_saved(env.reset, resumed["rng"], parts.generators)
     else:
         frame, info = env.reset(seed=args.seed)
     lives = info.get("lives", 0)
@@ -772,8 +782,8 @@ if __name__ == "__main__":
                     sps = (global_step - sps_since[1]) / max(time.time() - sps_since[0], 1e-9)
                     # gradient steps alone (sampling and priority updates included)
                     gps = updates / max(train_seconds + time.time() - t0, 1e-9)
-                    log_window(writer, global_step, means, {**{f"charts/xi_{c}": v for c, v in zip(components, xi_values)},
-                                                            "charts/beta": beta, "charts/SPS": sps,
+                    xi_tags = {f"charts/xi_{c}": value for c, value in zip(components, xi_values)}
+                    log_window(writer, global_step, means, {**xi_tags, "charts/beta": beta, "charts/SPS": sps,
                                                             "charts/gradient_steps_per_second": gps})
                 if device.type == "cuda":  # the step's kernels done before its time is read
                     torch.cuda.synchronize(device)
@@ -796,7 +806,8 @@ if __name__ == "__main__":
         progress.close()
         if args.eval_episodes > 0 and last_eval_step != args.total_timesteps and not run.stop:  # the final policy
             scores = evaluate(q_network, eval_env, args.eval_episodes, args.seed + 10_000, support, device,
-                              args.eval_epsilon, args.eval_max_steps, lambda line: print(line, file=sys.stderr, flush=True))
+                              args.eval_epsilon, args.eval_max_steps,
+                              lambda line: print(line, file=sys.stderr, flush=True))
             writer.add_scalar("eval/episodic_return", np.mean(scores), args.total_timesteps)
             print(f"final evaluation: {np.mean(scores):.1f} (scores {scores})", file=sys.stderr)
             last_eval_step = args.total_timesteps

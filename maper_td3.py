@@ -288,12 +288,12 @@ def critic_errors(qf1, qf2, qf1_target, qf2_target, actor_target, batch, gamma: 
             reward = 0.5 * (r1 + r2)
         target = reward + gamma * (1.0 - batch.terminations) * v_next
     delta_q = torch.stack([q1, q2]) - target
-    squared = [delta_q.square()]
+    squared_errors = [delta_q.square()]
     if r1 is not None:  # delta_R = R_hat(s, a) - r
-        squared.append((torch.stack([r1, r2]) - batch.rewards).square())
+        squared_errors.append((torch.stack([r1, r2]) - batch.rewards).square())
     if s1 is not None:  # delta_T = T(s, a) - s', its square averaged over state dimensions
-        squared.append(torch.stack([(s1 - batch.next_obs).square().mean(1), (s2 - batch.next_obs).square().mean(1)]))
-    return delta_q, torch.stack(squared), q1
+        squared_errors.append(torch.stack([(s - batch.next_obs).square().mean(1) for s in (s1, s2)]))
+    return delta_q, torch.stack(squared_errors), q1
 
 
 @torch.no_grad()
@@ -302,13 +302,13 @@ def soft_update(target_params, online_params, tau: float) -> None:
     torch._foreach_lerp_(target_params, online_params, tau)
 
 
-def priorities(delta_q, squared, xi, replay: str, per_priority: str = "abs"):
+def priorities(delta_q, squared_errors, xi, replay: str, per_priority: str = "abs"):
     """Raw priority sigma_i per sampled transition, averaged over the twin critics.
     PER: |delta_Q| (Schaul et al.) or delta_Q^2, Eq. (10)'s TD part alone. MaPER, Eq. (10): sum_k xi_k * squared
     error of component k."""
     if replay == "per":
-        return (delta_q.abs() if per_priority == "abs" else squared[0]).mean(0)
-    return (xi[:, None] * squared.mean(1)).sum(0)
+        return (delta_q.abs() if per_priority == "abs" else squared_errors[0]).mean(0)
+    return (xi[:, None] * squared_errors.mean(1)).sum(0)
 
 
 @dataclass
@@ -345,9 +345,9 @@ def update(agent: Agent, batch, critic_weights, xi, rb, loss_weights, args, poli
     step's statistics, 0-d tensors on the device."""
     qf1, qf2 = agent.qf1, agent.qf2
     # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
-    delta_q, squared, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, agent.actor_target,
+    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, agent.actor_target,
                                                batch, args.gamma, args.td_reward, args.policy_noise, args.noise_clip)
-    component_losses = (critic_weights * squared).mean(2).sum(1)
+    component_losses = (critic_weights * squared_errors).mean(2).sum(1)
     qf_loss = (xi * component_losses).sum()  # Eq. (5)
     optimizer_step(agent.q_optimizer, qf_loss)
 
@@ -364,10 +364,11 @@ def update(agent: Agent, batch, critic_weights, xi, rb, loss_weights, args, poli
 
     with torch.no_grad():
         if rb.prioritized:  # Algorithm 1, line 9: the sampled transitions' new priorities, Eq. (10)
-            rb.update_priorities(batch.indices, priorities(delta_q, squared, xi, args.replay, args.per_priority))
+            rb.update_priorities(batch.indices, priorities(delta_q, squared_errors, xi, args.replay, args.per_priority))
         loss_weights.add(component_losses)  # MaPER's loss weights (Sec. 2.2): this step's losses into the window
         stats = {"losses/qf_loss": qf_loss, "losses/actor_loss": agent.actor_loss, "charts/q_estimate": q_values.mean()}
-        stats.update(zip([ERROR_TAGS[c] for c in qf1.components], squared.mean((1, 2))))  # unweighted: Figure 1(b)
+        # unweighted, averaged over the twins: Figure 1(b)'s curves
+        stats.update(zip([ERROR_TAGS[c] for c in qf1.components], squared_errors.mean((1, 2))))
         if rb.prioritized:
             stats["charts/is_weight_mean"] = batch.weights.mean()
     return stats
@@ -414,8 +415,8 @@ if __name__ == "__main__":
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))
 
-    heads = dict(reward_head=args.model_heads in ("both", "reward"), transition_head=args.model_heads in ("both", "transition"),
-                 separate=args.model_sharing == "separate")
+    heads = dict(reward_head=args.model_heads in ("both", "reward"),
+                 transition_head=args.model_heads in ("both", "transition"), separate=args.model_sharing == "separate")
     actor = Actor(obs_dim, envs.single_action_space, args.hidden_sizes).to(device)
     actor_target = Actor(obs_dim, envs.single_action_space, args.hidden_sizes).to(device)
     actor_target.load_state_dict(actor.state_dict())
@@ -427,13 +428,13 @@ if __name__ == "__main__":
     qf2_target.load_state_dict(qf2.state_dict())
     # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
     agent = Agent(actor, actor_target, qf1, qf2, qf1_target, qf2_target,
-                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.learning_rate, fused=True),
+                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], args.learning_rate, fused=True),
                   actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
                   actor_loss=torch.zeros((), device=device))
 
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
-                      prioritized=args.replay in ("per", "maper"), alpha=args.per_alpha, eps=args.per_eps, seed=args.seed,
-                      is_weight_norm=args.is_weight_norm)
+                      prioritized=args.replay in ("per", "maper"), alpha=args.per_alpha, eps=args.per_eps,
+                      seed=args.seed, is_weight_norm=args.is_weight_norm)
     lfiw_sampler = None  # the variant, built here and called once in the loop, by variants() (None: off)
     if args.replay == "lfiw":  # the fast buffer and the density-ratio estimator (common/lfiw.py)
         lfiw_sampler = lfiw.Sampler(envs.single_observation_space.shape, envs.single_action_space.shape,
@@ -444,11 +445,16 @@ if __name__ == "__main__":
     xi = torch.ones(len(components), device=device)
     window = WindowSums()  # the logged statistics, summed on the device over each update window and read once a window
     modules = {**agent.modules(), **(lfiw_sampler.modules() if lfiw_sampler else {})}
-
-    def generators() -> dict:  # looked up when used: seeding an env or a space replaces its generator
-        return dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
-                    **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)},
-                    **({"fast_buffer_indices": lfiw_sampler.fast.index_rng} if lfiw_sampler else {}))
+    # what every checkpoint holds besides the loop's state (common/checkpoint.py), the buffers and random generators
+    # looked up when used (seeding an env or a space replaces its generator)
+    parts = checkpoint.RunParts(
+        "maper_td3.py", args, run_name, device, path=checkpoint_path, modules=modules, loss_weights=loss_weights,
+        save_buffers=args.save_buffer,
+        buffers=lambda: dict(buffer=(rb, "replay buffer"),
+                             **({"fast_buffer": (lfiw_sampler.fast, "LfIW's fast buffer")} if lfiw_sampler else {})),
+        generators=lambda: dict(buffer=rb.rng, buffer_indices=rb.index_rng, action_space=envs.action_space.np_random,
+                                **{f"env{i}": env.np_random for i, env in enumerate(envs.unwrapped.envs)},
+                                **({"fast_buffer_indices": lfiw_sampler.fast.index_rng} if lfiw_sampler else {})))
 
     iterations = (args.total_timesteps + args.num_envs - 1) // args.num_envs
     train_every = args.train_frequency // args.num_envs
@@ -458,13 +464,12 @@ if __name__ == "__main__":
     # or, resumed without the replay, that many steps after the checkpoint (refilled by the policy)
     first_update_after = args.learning_starts
     if resumed:  # everything the loop depends on, as it was after iteration `start_iteration`
-        buffers = dict(buffer=(rb, "replay buffer"), **({"fast_buffer": (lfiw_sampler.fast, "LfIW's fast buffer")}
-                                                      if lfiw_sampler else {}))
-        xi, window.sums = checkpoint.restore(resumed, "maper_td3.py", args.resume, modules, loss_weights, device, buffers)
+        xi, window.sums = parts.restore(resumed)
         agent.actor_loss = resumed["actor_loss"].to(device)
-        start_iteration, critic_updates, train_seconds = resumed["iteration"], resumed["critic_updates"], resumed["train_seconds"]
-        last_eval_step = resumed["last_eval_step"]
-        next_eval = (start_iteration * args.num_envs // args.eval_frequency + 1) * args.eval_frequency if next_eval else None
+        start_iteration, critic_updates = resumed["iteration"], resumed["critic_updates"]
+        train_seconds, last_eval_step = resumed["train_seconds"], resumed["last_eval_step"]
+        if next_eval:  # the first evaluation step after the checkpoint's
+            next_eval = (start_iteration * args.num_envs // args.eval_frequency + 1) * args.eval_frequency
         if resumed["buffer"] is None:  # an empty buffer: collect as many transitions as at the start, with the policy
             first_update_after = start_iteration * args.num_envs + args.learning_starts
 
@@ -473,18 +478,9 @@ if __name__ == "__main__":
 
     def save_checkpoint(iteration: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after `iteration` (docs/usage.md: Checkpoints)."""
-        if path == checkpoint_path:  # never a diverged state as the good one
-            checkpoint.check_finite_parameters(modules, iteration * args.num_envs)
-        state = {name: module.state_dict() for name, module in modules.items()}
-        checkpoint.save(dict(state, script="maper_td3.py", args=asdict(args), run_name=run_name, iteration=iteration,
-                             global_step=iteration * args.num_envs,
-                             loss_weights=loss_weights.state_dict(),
-                             critic_updates=critic_updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
-                             actor_loss=agent.actor_loss.detach().cpu(), xi=xi.cpu(), window_stats=window.sums,
-                             beta_horizon=beta_horizon, rng=checkpoint.rng_states(device, **generators()),
-                             buffer=rb.state_dict() if args.save_buffer else None,
-                             fast_buffer=lfiw_sampler.fast.state_dict() if args.save_buffer and lfiw_sampler else None),
-                        path)
+        parts.save(path, iteration * args.num_envs, iteration=iteration, critic_updates=critic_updates,
+                   train_seconds=train_seconds, last_eval_step=last_eval_step, actor_loss=agent.actor_loss.cpu(),
+                   xi=xi.cpu(), window_stats=window.sums, beta_horizon=beta_horizon)
 
     if args.track:
         import wandb
@@ -493,11 +489,12 @@ if __name__ == "__main__":
                    config=vars(args), name=run_name, save_code=True)
     # a resumed run drops whatever its earlier run logged after the checkpoint
     writer = SummaryWriter(f"runs/{run_name}", purge_step=start_iteration * args.num_envs + 1 if resumed else None)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in vars(args).items()))
+    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
 
     start_time, sps_since = time.time(), None  # sps_since: (time, env step) of the first gradient step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again
-        obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], generators)  # docs/usage.md: Checkpoints
+        obs, _ = checkpoint.reset_as_saved(envs.reset, resumed["rng"], parts.generators)  # docs/usage.md: Checkpoints
     else:
         obs, _ = envs.reset(seed=args.seed)
     global_step = start_iteration * args.num_envs
@@ -507,7 +504,8 @@ if __name__ == "__main__":
     # checkpoint, the logs and envs closed at the end; the loop holds the algorithm
     with checkpoint.Lifecycle("maper_td3.py", save_checkpoint, checkpoint_path, checkpointing=checkpointing,
                               frequency=args.checkpoint_frequency, start=start_iteration, end=iterations,
-                              steps_per_iteration=args.num_envs, close=(writer.close, envs.close, eval_env.close)) as run:
+                              steps_per_iteration=args.num_envs,
+                              close=(writer.close, envs.close, eval_env.close)) as run:
         for iteration in range(start_iteration + 1, iterations + 1):
             global_step += args.num_envs
             if global_step <= args.learning_starts:
@@ -553,8 +551,8 @@ if __name__ == "__main__":
                     sps = (global_step - sps_since[1]) / max(time.time() - sps_since[0], 1e-9)
                     # gradient steps alone (sampling and priority updates included)
                     gps = critic_updates / max(train_seconds + time.time() - burst_start, 1e-9)
-                    log_window(writer, global_step, means, {**{f"charts/xi_{c}": v for c, v in zip(components, xi_values)},
-                                                            "charts/beta": beta, "charts/SPS": sps,
+                    xi_tags = {f"charts/xi_{c}": value for c, value in zip(components, xi_values)}
+                    log_window(writer, global_step, means, {**xi_tags, "charts/beta": beta, "charts/SPS": sps,
                                                             "charts/gradient_steps_per_second": gps})
             if updates and device.type == "cuda":  # the burst's kernels done before its time is read (once a burst)
                 torch.cuda.synchronize(device)

@@ -447,22 +447,46 @@ def cannot_write(folder: Path) -> str | None:
     return None
 
 
-def restore(resumed: dict, script: str, path: str, modules: dict, loss_weights, device, buffers: dict) -> tuple:
-    """Load the checkpoint `resumed` (read from `path` by resolve_run) into the run: its networks and optimizers
-    (`modules`, by their names in the checkpoint), its loss weights' window and the replay `buffers` ({name in the
-    checkpoint: (buffer, what to call it)}; one saved without --save-buffer is left empty). Hands back its xi and
-    its update window's sums, on `device`. A checkpoint that does not fit stops here with one line. Each script
-    restores its own counters and random states."""
-    try:
-        for name, module in modules.items():
-            load_into(module, resumed[name], name)
-        loss_weights.load_state_dict(resumed["loss_weights"], device)
-        for name, (buffer, what) in buffers.items():
-            if resumed[name] is not None:
-                load_into(buffer, resumed[name], what)
-    except CheckpointError as e:
-        raise SystemExit(f"{script}: error: --resume {path}: {e}") from None
-    return resumed["xi"].to(device), to_device(resumed["window_stats"], device)
+class RunParts:
+    """A run's checkpoint wiring in one place: what every checkpoint of the script holds besides its loop's own state.
+
+    `modules`: the networks and optimizers by name; `loss_weights`: the DynamicLossWeights; `buffers()`: the replay
+    buffers by name, each (buffer, what to call it in a message), looked up when used (MBPO replaces its model pool as
+    the horizon grows); `generators()`: the random generators by name, looked up when used too (seeding an env or a
+    space replaces its generator). With `save_buffers` the buffers' contents are saved, else None under their names.
+    `save(path, global_step, **loop_state)` writes a checkpoint (docs/usage.md: Checkpoints); `restore(resumed)`
+    loads one into the parts."""
+
+    def __init__(self, script: str, args, run_name: str, device, *, path: str, modules: dict, loss_weights, buffers,
+                 generators, save_buffers: bool):
+        self.script, self.args, self.run_name, self.device, self.path = script, args, run_name, device, path
+        self.modules, self.loss_weights, self.buffers, self.generators = modules, loss_weights, buffers, generators
+        self.save_buffers = save_buffers
+
+    def save(self, path: str, global_step: int, **loop_state) -> None:
+        if path == self.path:  # never a diverged state as the good one
+            check_finite_parameters(self.modules, global_step)
+        state = {name: module.state_dict() for name, module in self.modules.items()}
+        buffers = {name: buffer.state_dict() if self.save_buffers else None for name, (buffer, _) in self.buffers().items()}
+        save(dict(state, script=self.script, args=dataclasses.asdict(self.args), run_name=self.run_name,
+                  global_step=global_step, loss_weights=self.loss_weights.state_dict(),
+                  rng=rng_states(self.device, **self.generators()), **buffers, **loop_state), path)
+
+    def restore(self, resumed: dict) -> tuple:
+        """Load the checkpoint `resumed` (read by resolve_run) into the networks, optimizers, loss weights and
+        buffers (one saved without --save-buffer is left empty). Hands back its xi and its update window's sums, on
+        the device; the script restores its own counters and random states. A checkpoint that does not fit stops
+        here with one line."""
+        try:
+            for name, module in self.modules.items():
+                load_into(module, resumed[name], name)
+            self.loss_weights.load_state_dict(resumed["loss_weights"], self.device)
+            for name, (buffer, what) in self.buffers().items():
+                if resumed[name] is not None:
+                    load_into(buffer, resumed[name], what)
+        except CheckpointError as e:
+            raise SystemExit(f"{self.script}: error: --resume {self.args.resume}: {e}") from None
+        return resumed["xi"].to(self.device), to_device(resumed["window_stats"], self.device)
 
 
 class Lifecycle:
