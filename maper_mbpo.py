@@ -23,12 +23,11 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import tyro
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from common import Batch, DynamicLossWeights, ReplayBuffer, checkpoint
-from common.evaluation import evaluate_policy, log_evaluation
-from common.logs import WindowSums, log_window
+from common.evaluation import evaluate_policy, log_evaluation, record_video
+from common.logs import WindowSums, log_window, open_writer
 from common.networks import mlp
 
 
@@ -614,6 +613,28 @@ class Agent:
         return {name: part for name, part in vars(self).items() if isinstance(part, (nn.Module, torch.optim.Optimizer))}
 
 
+def make_agent(obs_dim: int, action_space: gym.spaces.Box, args: Args, device) -> Agent:
+    """SAC's networks (the twin MaCNs and their targets, the actor), the temperature and their optimizers, built in this
+    order (the seed's draws depend on it)."""
+    action_dim = int(np.prod(action_space.shape))
+    heads = dict(reward_head=args.model_heads in ("both", "reward"),
+                 transition_head=args.model_heads in ("both", "transition"))
+    actor = Actor(obs_dim, action_space, args.hidden_sizes).to(device)
+    qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target.load_state_dict(qf1.state_dict())
+    qf2_target.load_state_dict(qf2.state_dict())
+    log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
+    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
+    return Agent(actor, qf1, qf2, qf1_target, qf2_target, log_alpha,
+                 q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], args.learning_rate, fused=True),
+                 actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
+                 alpha_optimizer=torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True),
+                 target_entropy=-float(action_dim) if args.target_entropy is None else args.target_entropy)
+
+
 def optimizer_step(optimizer, loss) -> None:
     optimizer.zero_grad()
     loss.backward()
@@ -690,33 +711,14 @@ if __name__ == "__main__":
     env = make_env(args.env_id)()
     env.action_space.seed(args.seed)
     eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
-    if args.capture_video:  # the first episode of every evaluation
-        try:  # before anything is written
-            eval_env.reset(seed=args.seed)
-            eval_env.render()
-        except Exception as e:
-            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
-        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
-                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+    if args.capture_video:  # the first episode of every evaluation, tried before anything is written
+        eval_env = record_video(eval_env, args.env_id, f"videos/{run_name}", args.eval_episodes, args.seed,
+                                "maper_mbpo.py")
     obs_shape, action_shape = env.observation_space.shape, env.action_space.shape
     obs_dim, action_dim = int(np.prod(obs_shape)), int(np.prod(action_shape))
 
-    heads = dict(reward_head=args.model_heads in ("both", "reward"),
-                 transition_head=args.model_heads in ("both", "transition"))
-    actor = Actor(obs_dim, env.action_space, args.hidden_sizes).to(device)
-    qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf1_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf1_target.load_state_dict(qf1.state_dict())
-    qf2_target.load_state_dict(qf2.state_dict())
-    log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
-    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
-    agent = Agent(actor, qf1, qf2, qf1_target, qf2_target, log_alpha,
-                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], args.learning_rate, fused=True),
-                  actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
-                  alpha_optimizer=torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True),
-                  target_entropy=-float(action_dim) if args.target_entropy is None else args.target_entropy)
+    agent = make_agent(obs_dim, env.action_space, args, device)
+    actor, qf1, qf2 = agent.actor, agent.qf1, agent.qf2  # for acting, rollouts and evaluating
 
     model = Ensemble(obs_dim, action_dim, args.model_hidden_sizes, args.ensemble_size).to(device)
     model_optimizer = torch.optim.Adam(model.parameters(), lr=args.model_learning_rate)
@@ -759,7 +761,7 @@ if __name__ == "__main__":
     if resumed:  # everything the loop depends on, as it was after env step `start_step`
         xi, window.sums = parts.restore(resumed)
         with torch.no_grad():
-            log_alpha.copy_(resumed["log_alpha"])
+            agent.log_alpha.copy_(resumed["log_alpha"])
         elites = resumed["elites"].to(device)
         rollout_gen.set_state(resumed["rollout_gen"])
         start_step, last_eval_step = resumed["global_step"], resumed["last_eval_step"]
@@ -774,18 +776,12 @@ if __name__ == "__main__":
     def save_checkpoint(global_step: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after env step `global_step` (docs/usage.md: Checkpoints)."""
         parts.save(path, global_step, last_eval_step=last_eval_step, horizon=h, elites=elites.cpu(),
-                   seconds=dict(seconds), epoch_updates=epoch_updates, log_alpha=log_alpha.detach().cpu(), xi=xi.cpu(),
-                   window_stats=window.sums, beta_horizon=beta_horizon, rollout_gen=rollout_gen.get_state())
+                   seconds=dict(seconds), epoch_updates=epoch_updates, log_alpha=agent.log_alpha.detach().cpu(),
+                   xi=xi.cpu(), window_stats=window.sums, beta_horizon=beta_horizon,
+                   rollout_gen=rollout_gen.get_state())
 
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    # a resumed run drops whatever its earlier run logged after the checkpoint
-    writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
-    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+    # TensorBoard (and W&B with --track); a resumed run drops whatever its earlier run logged after the checkpoint
+    writer = open_writer(args, run_name, purge_step=start_step + 1 if resumed else None)
 
     start_time, sps_since = time.time(), None  # sps_since: (time, env step) before the first learning step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again

@@ -24,12 +24,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import tyro
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from common import DynamicLossWeights, InvalidPriorities, SumTree, checkpoint, importance_weights
 from common.buffer import host_copy
-from common.logs import WindowSums, log_window
+from common.evaluation import record_video
+from common.logs import WindowSums, log_window, open_writer
 
 gym.register_envs(ale_py)
 
@@ -654,14 +654,9 @@ if __name__ == "__main__":
     if not isinstance(env.action_space, gym.spaces.Discrete):
         fail(f"{args.env_id} has a {env.action_space} action space; Rainbow needs discrete actions")
     eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)
-    if args.capture_video:  # the first episode of every evaluation
-        try:  # before anything is written
-            eval_env.reset(seed=args.seed)
-            eval_env.render()
-        except Exception as e:
-            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
-        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
-                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+    if args.capture_video:  # the first episode of every evaluation, tried before anything is written
+        eval_env = record_video(eval_env, args.env_id, f"videos/{run_name}", args.eval_episodes, args.seed,
+                                "maper_rainbow.py")
 
     num_actions = int(env.action_space.n)
     heads = dict(reward_head=args.model_heads in ("both", "reward"),
@@ -709,15 +704,8 @@ if __name__ == "__main__":
         parts.save(path, global_step, updates=updates, train_seconds=train_seconds, last_eval_step=last_eval_step,
                    xi=xi.cpu(), window_stats=window.sums, beta_horizon=beta_horizon)
 
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    # a resumed run drops whatever its earlier run logged after the checkpoint
-    writer = SummaryWriter(f"runs/{run_name}", purge_step=start_step + 1 if resumed else None)
-    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+    # TensorBoard (and W&B with --track); a resumed run drops whatever its earlier run logged after the checkpoint
+    writer = open_writer(args, run_name, purge_step=start_step + 1 if resumed else None)
 
     start_time, sps_since = time.time(), None  # sps_since: (time, agent step) before the first gradient step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again

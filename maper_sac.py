@@ -20,14 +20,13 @@ import numpy as np
 import torch
 import torch.nn as nn
 import tyro
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import common.envs  # registers PyBullet's *BulletEnv-v0 ids, SparsePendulum-v1 and SparseHumanoidBulletEnv-v0
 from common import DynamicLossWeights, ReplayBuffer, checkpoint, lfiw, shaping
 from common.envs import real_next_obs
-from common.evaluation import evaluate_policy, log_evaluation
-from common.logs import WindowSums, log_window
+from common.evaluation import evaluate_policy, log_evaluation, record_video
+from common.logs import WindowSums, log_window, open_writer
 from common.networks import mlp
 
 
@@ -356,6 +355,28 @@ class Agent:
         return {name: part for name, part in vars(self).items() if isinstance(part, (nn.Module, torch.optim.Optimizer))}
 
 
+def make_agent(obs_dim: int, action_space: gym.spaces.Box, args: Args, device) -> Agent:
+    """SAC's networks (the twin MaCNs and their targets, the actor), the temperature and their optimizers, built in this
+    order (the seed's draws depend on it)."""
+    action_dim = int(np.prod(action_space.shape))
+    heads = dict(reward_head=args.model_heads in ("both", "reward"),
+                 transition_head=args.model_heads in ("both", "transition"), separate=args.model_sharing == "separate")
+    actor = Actor(obs_dim, action_space, args.hidden_sizes).to(device)
+    qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
+    qf1_target.load_state_dict(qf1.state_dict())
+    qf2_target.load_state_dict(qf2.state_dict())
+    log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
+    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
+    return Agent(actor, qf1, qf2, qf1_target, qf2_target, log_alpha,
+                 q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], args.learning_rate, fused=True),
+                 actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
+                 alpha_optimizer=torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True),
+                 target_entropy=-float(action_dim))
+
+
 def optimizer_step(optimizer, loss) -> None:
     optimizer.zero_grad()
     loss.backward()
@@ -443,33 +464,14 @@ if __name__ == "__main__":
     envs = make_envs(args.env_id, args.num_envs, args.env_noise_std)
     envs.action_space.seed(args.seed)
     eval_env = make_env(args.env_id, "rgb_array" if args.capture_video else None)()
-    if args.capture_video:  # the first episode of every evaluation
-        try:  # before anything is written
-            eval_env.reset(seed=args.seed)
-            eval_env.render()
-        except Exception as e:
-            fail(f"--capture-video: {args.env_id} cannot render frames here ({type(e).__name__}: {e})")
-        eval_env = gym.wrappers.RecordVideo(eval_env, f"videos/{run_name}",
-                                            episode_trigger=lambda episode: episode % max(1, args.eval_episodes) == 0)
+    if args.capture_video:  # the first episode of every evaluation, tried before anything is written
+        eval_env = record_video(eval_env, args.env_id, f"videos/{run_name}", args.eval_episodes, args.seed,
+                                "maper_sac.py")
     obs_dim = int(np.prod(envs.single_observation_space.shape))
     action_dim = int(np.prod(envs.single_action_space.shape))
 
-    heads = dict(reward_head=args.model_heads in ("both", "reward"),
-                 transition_head=args.model_heads in ("both", "transition"), separate=args.model_sharing == "separate")
-    actor = Actor(obs_dim, envs.single_action_space, args.hidden_sizes).to(device)
-    qf1 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf2 = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf1_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf2_target = MaCN(obs_dim, action_dim, args.hidden_sizes, **heads).to(device)
-    qf1_target.load_state_dict(qf1.state_dict())
-    qf2_target.load_state_dict(qf2.state_dict())
-    log_alpha = torch.tensor(np.log(args.alpha), dtype=torch.float32, device=device, requires_grad=True)
-    # fused Adam: the same update, one kernel over all parameters (CPU and CUDA)
-    agent = Agent(actor, qf1, qf2, qf1_target, qf2_target, log_alpha,
-                  q_optimizer=torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], args.learning_rate, fused=True),
-                  actor_optimizer=torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True),
-                  alpha_optimizer=torch.optim.Adam([log_alpha], lr=args.learning_rate, fused=True),
-                  target_entropy=-float(action_dim))
+    agent = make_agent(obs_dim, envs.single_action_space, args, device)
+    actor, qf1, qf2 = agent.actor, agent.qf1, agent.qf2  # for acting and evaluating
 
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space.shape, envs.single_action_space.shape, device,
                       prioritized=args.replay in ("per", "maper"), alpha=args.per_alpha, eps=args.per_eps,
@@ -510,7 +512,7 @@ if __name__ == "__main__":
     if resumed:  # everything the loop depends on, as it was after iteration `start_iteration`
         xi, window.sums = parts.restore(resumed)
         with torch.no_grad():
-            log_alpha.copy_(resumed["log_alpha"])
+            agent.log_alpha.copy_(resumed["log_alpha"])
         start_iteration, critic_updates = resumed["iteration"], resumed["critic_updates"]
         train_seconds, last_eval_step = resumed["train_seconds"], resumed["last_eval_step"]
         if next_eval:  # the first evaluation step after the checkpoint's
@@ -524,18 +526,11 @@ if __name__ == "__main__":
     def save_checkpoint(iteration: int, path: str = checkpoint_path):
         """Everything the loop needs to go on after `iteration` (docs/usage.md: Checkpoints)."""
         parts.save(path, iteration * args.num_envs, iteration=iteration, critic_updates=critic_updates,
-                   train_seconds=train_seconds, last_eval_step=last_eval_step, log_alpha=log_alpha.detach().cpu(),
+                   train_seconds=train_seconds, last_eval_step=last_eval_step, log_alpha=agent.log_alpha.detach().cpu(),
                    xi=xi.cpu(), window_stats=window.sums, beta_horizon=beta_horizon)
 
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    # a resumed run drops whatever its earlier run logged after the checkpoint
-    writer = SummaryWriter(f"runs/{run_name}", purge_step=start_iteration * args.num_envs + 1 if resumed else None)
-    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+    # TensorBoard (and W&B with --track); a resumed run drops whatever its earlier run logged after the checkpoint
+    writer = open_writer(args, run_name, purge_step=start_iteration * args.num_envs + 1 if resumed else None)
 
     start_time, sps_since = time.time(), None  # sps_since: (time, env step) of the first gradient step
     if resumed:  # a fresh episode, its start drawn from the saved random states, then those restored again

@@ -91,7 +91,8 @@ class ReplayBuffer:
             self.storage = torch.zeros((capacity, width), dtype=torch.float32, device=device)
         self._columns = []  # per field: first column, number of columns, shape of one entry
         start = 0
-        for size, shape in ((obs_size, obs_shape), (action_size, action_shape), (1, ()), (obs_size, obs_shape), (1, ())):
+        columns = ((obs_size, obs_shape), (action_size, action_shape), (1, ()), (obs_size, obs_shape), (1, ()))
+        for size, shape in columns:
             self._columns.append((start, size, tuple(shape)))
             start += size
         self.obs, self.actions, self.rewards, self.next_obs, self.terminations = self._fields(self.storage)
@@ -130,9 +131,9 @@ class ReplayBuffer:
         """Restore what `state_dict` saved into a buffer of the same capacity, shapes and kind."""
         saved_prioritized = "leaves" in state or "sums" in state  # "sums": the whole trees, as older checkpoints hold
         if state["capacity"] != self.capacity or saved_prioritized != self.prioritized:
-            raise ValueError(f"a buffer of capacity {state['capacity']} ({'prioritised' if saved_prioritized else 'uniform'})"
-                             f" cannot be loaded into one of capacity {self.capacity} "
-                             f"({'prioritised' if self.prioritized else 'uniform'})")
+            kind = lambda prioritized: "prioritised" if prioritized else "uniform"  # noqa: E731
+            raise ValueError(f"a buffer of capacity {state['capacity']} ({kind(saved_prioritized)}) cannot be loaded "
+                             f"into one of capacity {self.capacity} ({kind(self.prioritized)})")
         n = state["size"]
         for name in self.STORES:
             store = getattr(self, name)

@@ -310,7 +310,8 @@ def load(path, script: str, args: dict) -> dict:
     if state["script"] != script:
         raise CheckpointError(f"{path} is a checkpoint of {state['script']}, not of {script}")
     if state.get("format") != FORMAT:
-        raise CheckpointError(f"{path} has checkpoint format {state.get('format')}; this {script} reads format {FORMAT}")
+        raise CheckpointError(f"{path} has checkpoint format {state.get('format')}; this {script} reads format "
+                              f"{FORMAT}")
     saved = state["args"]
     newer = sorted(k for k in set(args) - set(saved) if k not in RUN_CONTROL)
     if newer:  # its run may have done what the flag's default does now, or not: refused rather than guessed
@@ -334,7 +335,8 @@ def load_into(module_or_optimizer, state_dict, what: str) -> None:
     try:
         module_or_optimizer.load_state_dict(state_dict)
     except (RuntimeError, ValueError, KeyError) as e:
-        raise CheckpointError(f"the checkpoint's {what} does not fit this run ({str(e).splitlines()[0][:200]})") from None
+        first_line = str(e).splitlines()[0][:200]
+        raise CheckpointError(f"the checkpoint's {what} does not fit this run ({first_line})") from None
 
 
 class StopSignals:
@@ -467,7 +469,8 @@ class RunParts:
         if path == self.path:  # never a diverged state as the good one
             check_finite_parameters(self.modules, global_step)
         state = {name: module.state_dict() for name, module in self.modules.items()}
-        buffers = {name: buffer.state_dict() if self.save_buffers else None for name, (buffer, _) in self.buffers().items()}
+        buffers = {name: buffer.state_dict() if self.save_buffers else None
+                   for name, (buffer, _) in self.buffers().items()}
         save(dict(state, script=self.script, args=dataclasses.asdict(self.args), run_name=self.run_name,
                   global_step=global_step, loss_weights=self.loss_weights.state_dict(),
                   rng=rng_states(self.device, **self.generators()), **buffers, **loop_state), path)

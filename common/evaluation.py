@@ -1,4 +1,4 @@
-"""The evaluation protocol of the continuous-control scripts (SAC, TD3, MBPO), and its log.
+"""The evaluation protocol of the continuous-control scripts (SAC, TD3, MBPO), its log, and every script's video of it.
 
 An evaluation is `episodes` episodes of a deterministic policy; episode i starts from reset(seed=seed + i), so
 every evaluation of a run sees the same start states. Per episode it records the return, the discounted return
@@ -12,6 +12,7 @@ alone does not show.
 import sys
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -69,3 +70,16 @@ def log_evaluation(writer, evaluation: dict, step: int, started: tuple = None) -
         print(f"step {step}: evaluation return {np.mean(evaluation['returns']):.1f}, "
               f"length {np.mean(evaluation['lengths']):.0f}{moved}, "
               f"{(step - started[1]) / max(elapsed, 1e-9):.0f} steps/s, {elapsed:.0f} s", file=sys.stderr, flush=True)
+
+
+def record_video(env, env_id: str, folder: str, episodes: int, seed: int, script: str):
+    """--capture-video: `env` (made with render_mode="rgb_array") recording the first episode of every evaluation of
+    `episodes` episodes into `folder`. Tried first, before anything is written: an env that cannot render frames here
+    stops the run with one line."""
+    try:
+        env.reset(seed=seed)
+        env.render()
+    except Exception as e:
+        raise SystemExit(f"{script}: error: --capture-video: {env_id} cannot render frames here "
+                         f"({type(e).__name__}: {e})") from None
+    return gym.wrappers.RecordVideo(env, folder, episode_trigger=lambda episode: episode % max(1, episodes) == 0)

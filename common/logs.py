@@ -1,8 +1,9 @@
-"""The training statistics of SAC's, TD3's and MBPO's loops: each gradient step's named statistics summed on the
-device over an update window of the loss weights, read back once at the window's end and written with the
-window's other scalars (no host-device round trip per step)."""
+"""A run's logs: the TensorBoard writer (and Weights & Biases with --track), and the training statistics of each
+loop, each gradient step's named statistics summed on the device over an update window of the loss weights, read back
+once at the window's end and written with the window's other scalars (no host-device round trip per step)."""
 
 import torch
+from torch.utils.tensorboard import SummaryWriter
 
 from common.checkpoint import check_finite
 
@@ -33,3 +34,17 @@ def log_window(writer, step: int, means: dict, scalars: dict) -> None:
     check_finite(means, step)
     for tag, value in {**means, **scalars}.items():
         writer.add_scalar(tag, value, step)
+
+
+def open_writer(args, run_name: str, purge_step: int | None = None) -> SummaryWriter:
+    """The run's TensorBoard writer on runs/{run_name}, the flags as its first text; with --track, Weights & Biases
+    mirrors it. `purge_step`: a resumed run drops whatever its earlier run logged from that step on."""
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    writer = SummaryWriter(f"runs/{run_name}", purge_step=purge_step)
+    table = "\n".join(f"|{name}|{value}|" for name, value in vars(args).items())
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+    return writer

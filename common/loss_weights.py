@@ -68,7 +68,10 @@ class DynamicLossWeights:
         self.previous = None if state["previous"] is None else state["previous"].numpy()
         self.windows, self.steps = state["windows"], state["steps"]
         running = state["sum"]
-        self.sum = running.numpy() if state["sum_is_array"] else running.to(device) if torch.is_tensor(running) else running
+        if state["sum_is_array"]:
+            self.sum = running.numpy()
+        else:
+            self.sum = running.to(device) if torch.is_tensor(running) else running
 
     @property
     def xi(self) -> np.ndarray:

@@ -95,7 +95,8 @@ class Bonus:
     own step on the batch, and what to log."""
 
     def __init__(self, kind: str, obs_dim: int, action_dim: int, eta: float, learning_rate: float, device):
-        self.shaper = (Curiosity(obs_dim, action_dim, eta=eta) if kind == "ce" else Incentive(obs_dim, action_dim)).to(device)
+        shaper = Curiosity(obs_dim, action_dim, eta=eta) if kind == "ce" else Incentive(obs_dim, action_dim)
+        self.shaper = shaper.to(device)
         self.optimizer = torch.optim.Adam(self.shaper.parameters(), lr=learning_rate, fused=True)
 
     def step(self, batch, env_step: int) -> tuple:

@@ -24,11 +24,11 @@ def errors_now(script: str, ns: dict, batch, bonus=None):
     with torch.no_grad():
         if script == "maper_sac.py":
             alpha = ns["agent"].log_alpha.exp().detach()
-            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
+            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["agent"].qf1_target, ns["agent"].qf2_target, ns["actor"],
                                                       alpha, batch, args.gamma, args.td_reward, bonus)
         else:
-            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"],
-                                                      ns["actor_target"], batch, args.gamma, args.td_reward,
+            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["agent"].qf1_target, ns["agent"].qf2_target,
+                                                      ns["agent"].actor_target, batch, args.gamma, args.td_reward,
                                                       args.policy_noise, args.noise_clip)
     return delta_q, squared
 
@@ -330,7 +330,7 @@ class MBPORecorder:
         torch.set_rng_state(self.rng)  # as it was when the loop computed its errors
         with torch.no_grad():
             alpha = ns["agent"].log_alpha.exp().detach()
-            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["qf1_target"], ns["qf2_target"], ns["actor"],
+            delta_q, squared, _ = ns["critic_errors"](ns["qf1"], ns["qf2"], ns["agent"].qf1_target, ns["agent"].qf2_target, ns["actor"],
                                                       alpha, ns["batch"], args.gamma, args.td_reward)
         torch.set_rng_state(now)
         step = dict(batch=ns["batch"], delta_q=delta_q, squared=squared, xi=ns["xi"].clone(), n_real=ns["n_real"],
