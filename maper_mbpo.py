@@ -2,8 +2,9 @@
 # its replay pools with Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022.
 # Equation numbers refer to the MaPER paper; Table B.2 gives the defaults; the decisions it leaves
 # open are in docs/decisions.md. Run: python maper_mbpo.py --env-id Hopper-v5
-# Read top to bottom: flags, the dynamics ensemble and its rollouts, SAC with MaCN and MaPER's pieces, then the
-# training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
+# Read top to bottom: flags, the dynamics ensemble and its rollouts, SAC with MaCN and MaPER's pieces, SAC's gradient
+# step (`update`), then the training loop; the run's plumbing (checkpoints, stop signals, logs, the evaluation
+# protocol) is in common/'s run layer (common/__init__.py).
 import signal
 import sys
 
@@ -651,8 +652,8 @@ def update(agent: Agent, batch, xi, rb, pool, n_real: int, loss_weights, args) -
     qf1, qf2, actor, w = agent.qf1, agent.qf2, agent.actor, batch.weights
     alpha = agent.log_alpha.exp().detach()
     # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
-    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha, batch,
-                                               args.gamma, args.td_reward)
+    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha,
+                                                      batch, args.gamma, args.td_reward)
     component_losses = (w * squared_errors).mean(2).sum(1)
     qf_loss = (xi * component_losses).sum()  # Eq. (5)
     optimizer_step(agent.q_optimizer, qf_loss)

@@ -2,8 +2,9 @@
 # Model-augmented Prioritized Experience Replay (MaPER), Oh et al., ICLR 2022, on Atari. Equation
 # numbers refer to the MaPER paper; Table B.1 gives the defaults; the decisions it leaves open are in
 # docs/decisions.md. Run: python maper_rainbow.py --env-id ALE/Pong-v5
-# Read top to bottom: flags, the Atari env and the frame replay, the network and MaPER's losses, then the
-# training loop; the run's plumbing (checkpoints, stop signals) is in common/checkpoint.py.
+# Read top to bottom: flags, the Atari env and the frame replay, the network and MaPER's losses, the gradient step
+# (`update`), then the training loop; the run's plumbing (checkpoints, stop signals, logs) is in common/'s run layer
+# (common/__init__.py).
 import signal
 import sys
 

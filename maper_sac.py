@@ -1,8 +1,9 @@
 # SAC with a Model-augmented Critic Network (MaCN) and Model-augmented Prioritized Experience Replay
 # (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; the decisions it leaves open are
 # in docs/decisions.md. Run: python maper_sac.py --env-id HumanoidBulletEnv-v0
-# Read top to bottom: flags, start-up checks, envs, the networks (MaCN, the actor), the errors and priorities, then the
-# training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
+# Read top to bottom: flags, start-up checks, envs, the networks (MaCN, the actor), the errors and priorities, the
+# gradient step (`update`, with `variants` where LfIW and shaping plug in), then the training loop; the run's plumbing
+# (checkpoints, stop signals, logs, the evaluation protocol) is in common/'s run layer (common/__init__.py).
 import signal
 import sys
 
@@ -394,8 +395,8 @@ def update(agent: Agent, batch, critic_weights, bonus, xi, rb, loss_weights, arg
     qf1, qf2, actor = agent.qf1, agent.qf2, agent.actor
     alpha = agent.log_alpha.exp().detach()
     # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
-    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha, batch,
-                                               args.gamma, args.td_reward, bonus)
+    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, actor, alpha,
+                                                      batch, args.gamma, args.td_reward, bonus)
     component_losses = (critic_weights * squared_errors).mean(2).sum(1)
     qf_loss = (xi * component_losses).sum()  # Eq. (5)
     optimizer_step(agent.q_optimizer, qf_loss)

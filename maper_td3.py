@@ -1,8 +1,9 @@
 # TD3 with a Model-augmented Critic Network (MaCN) and Model-augmented Prioritized Experience Replay
 # (MaPER), Oh et al., ICLR 2022. Equation numbers refer to the paper; the decisions it leaves open are
 # in docs/decisions.md. Run: python maper_td3.py --env-id HumanoidBulletEnv-v0
-# Read top to bottom: flags, start-up checks, envs, the networks (MaCN, the actor), the errors and priorities, then the
-# training loop; the run's plumbing (checkpoints, stop signals, the evaluation protocol) is in common/.
+# Read top to bottom: flags, start-up checks, envs, the networks (MaCN, the actor), the errors and priorities, the
+# gradient step (`update`, with `variants` where LfIW plugs in), then the training loop; the run's plumbing
+# (checkpoints, stop signals, logs, the evaluation protocol) is in common/'s run layer (common/__init__.py).
 import signal
 import sys
 
@@ -366,8 +367,9 @@ def update(agent: Agent, batch, critic_weights, xi, rb, loss_weights, args, poli
     step's statistics, 0-d tensors on the device."""
     qf1, qf2 = agent.qf1, agent.qf2
     # the critics: the errors of Q, R and T (Eq. (4)), L_k = sum over the twins of E[w * err_k^2], and Eq. (5)
-    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target, agent.actor_target,
-                                               batch, args.gamma, args.td_reward, args.policy_noise, args.noise_clip)
+    delta_q, squared_errors, q_values = critic_errors(qf1, qf2, agent.qf1_target, agent.qf2_target,
+                                                      agent.actor_target, batch, args.gamma, args.td_reward,
+                                                      args.policy_noise, args.noise_clip)
     component_losses = (critic_weights * squared_errors).mean(2).sum(1)
     qf_loss = (xi * component_losses).sum()  # Eq. (5)
     optimizer_step(agent.q_optimizer, qf_loss)

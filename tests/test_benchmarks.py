@@ -375,7 +375,7 @@ def test_the_random_policy_score_is_repeatable_and_merges_into_its_file(tmp_path
     assert first == again and len(set(first)) == 3 and all(-2000 < r < 0 for r in first)
     out = tmp_path / "random.json"
     out.write_text(json.dumps({"Other-v0": {"mean": 1.0}}))
-    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "random_policy.py"), "--env-ids", "Pendulum-v1",
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "diagnostics" / "random_policy.py"), "--env-ids", "Pendulum-v1",
                     "--episodes", "3", "--seed", "7", "--out", str(out)], check=True, capture_output=True)
     scores = json.loads(out.read_text())
     assert scores["Other-v0"] == {"mean": 1.0} and scores["Pendulum-v1"]["mean"] == pytest.approx(np.mean(first))
@@ -575,13 +575,13 @@ def test_the_priority_spread_reads_a_runs_checkpoint_and_skips_uniform_replay(tm
         run_script("maper_td3.py", tmp_path, *SMOKE, "--replay", replay, "--model-heads", "none", "--run-name", replay,
                    "--save-model", "--save-buffer")
     paths = [str(tmp_path / "runs" / replay / "maper_td3.pt") for replay in ("per", "uniform")]
-    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "priority_spread.py"), *paths], capture_output=True,
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "diagnostics" / "priority_spread.py"), *paths], capture_output=True,
                          text=True, check=True).stdout
     rows = [line.split(" | ") for line in out.splitlines()[2:]]
     assert len(rows) == 1 and rows[0][0] == f"| {tmp_path.name}/per" and rows[0][1:4] == ["600", "per", "600"]
     assert 0 < float(rows[0][5]) <= 1
     # a file that is no checkpoint, even after good ones: one clear line, and no table half-printed
-    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "priority_spread.py"), paths[0],
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "diagnostics" / "priority_spread.py"), paths[0],
                           str(ROOT / "README.md")], capture_output=True, text=True)
     assert bad.returncode != 0 and bad.stdout == ""
     assert bad.stderr.strip().splitlines() == [f"priority_spread.py: {ROOT / 'README.md'} is not a checkpoint of "

@@ -2,7 +2,7 @@
 with its replay (`--save-buffer`): the sum tree's leaves are p_i = (sigma_i + eps)^alpha (Eqs. 7-8), and the
 sampler draws transition i with probability P(i) = p_i / sum_j p_j.
 
-  python benchmarks/priority_spread.py benchmarks/results/cc150k/*/runs/*/maper_*.pt
+  python benchmarks/diagnostics/priority_spread.py benchmarks/results/cc150k/*/runs/*/maper_*.pt
 
 One row per checkpoint (one of uniform replay has no priorities and is left out): its step, the replay, the
 number N of stored transitions, and
@@ -104,7 +104,7 @@ def main():
     text = "\n".join(lines)
     print(text)
     if args.out:
-        command = f"python benchmarks/priority_spread.py {' '.join(map(str, args.checkpoints))}"
+        command = f"python benchmarks/diagnostics/priority_spread.py {' '.join(map(str, args.checkpoints))}"
         args.out.write_text(f"`{command}`\n\n{text}\n")
 
 

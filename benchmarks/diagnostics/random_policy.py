@@ -1,7 +1,7 @@
 """The score of a uniformly random policy per env: the "random" end of the normalised scores,
 (score - random) / (reference - random), that aggregate.py computes for continuous control.
 
-  python benchmarks/random_policy.py --env-ids HopperBulletEnv-v0 HalfCheetahBulletEnv-v0 --episodes 100 \
+  python benchmarks/diagnostics/random_policy.py --env-ids HopperBulletEnv-v0 HalfCheetahBulletEnv-v0 --episodes 100 \
       --out benchmarks/results/cc150k/random.json
 
 Episode i starts from reset(seed=seed + i); each action is drawn from the action space, seeded with `seed`.
