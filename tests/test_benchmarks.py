@@ -156,7 +156,7 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
                 writer.add_scalar("eval/discounted_return", g, step)
                 writer.add_scalar("eval/episodic_return", 100.0 * seed, step)
             writer.close()
-    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "figure1.py"), "--out", str(tmp_path),
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reports" / "figure1.py"), "--out", str(tmp_path),
                              "--smooth", "1", "--at", "200", "400", "--warmup", "100"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -178,7 +178,7 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
             (tmp_path / "records" / f"Env-v0__{mode}__{seed}.json").write_text(json.dumps(record))
     peer = dict(mode="sb3", seed=1, returncode=0, curve=[[200, 50.0], [400, 60.0]])  # no learning signals: no row
     (tmp_path / "records" / "Env-v0__sb3__1.json").write_text(json.dumps(peer))
-    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "figure1.py"), "--out", str(tmp_path),
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reports" / "figure1.py"), "--out", str(tmp_path),
                              "--smooth", "1", "--at", "200", "400", "--warmup", "100", "--from-records"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -384,7 +384,7 @@ def test_the_random_policy_score_is_repeatable_and_merges_into_its_file(tmp_path
 def test_no_two_files_of_benchmarks_import_each_other():
     import ast
 
-    local = {path.stem: path for path in (ROOT / "benchmarks").glob("*.py")}
+    local = {path.stem: path for folder in ("", "reports") for path in (ROOT / "benchmarks" / folder).glob("*.py")}
     imports = {}
     for name, path in local.items():
         tree = ast.parse(path.read_text())
@@ -430,7 +430,7 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     # and is left out of the cost; per's record has none
     wall = {("uniform", 1): 600, ("uniform", 2): 1200, ("sb3", 1): 1800, ("sb3", 2): 2400, ("sb3", 3): 60}
     for (mode, seed), curve in curves.items():
-        command = ("benchmarks/peer_sb3.py --algo td3" if mode == "sb3" else "python /work/maper_td3.py") + " --seed 1"
+        command = ("benchmarks/reports/peer_sb3.py --algo td3" if mode == "sb3" else "python /work/maper_td3.py") + " --seed 1"
         record = dict(env_id="HopperBulletEnv-v0", mode=mode, seed=seed, returncode=0, curve=curve, command=command,
                       resumed_from=10 if (mode, seed) == ("sb3", 3) else None, wall_s=wall.get((mode, seed)))
         (cell / "records" / f"HopperBulletEnv-v0__{mode}__{seed}.json").write_text(json.dumps(record))
@@ -659,7 +659,7 @@ def test_mbpo_epoch_time_reads_the_records_timing_and_says_in_one_line_when_ther
     timing = {"time/model_training_s": [[5000, 0.0], [6000, 60.0]], "time/rollouts_s": [[5000, 0.0], [6000, 5.5]],
               "time/sac_updates_s": [[5000, 0.0], [6000, 200.0]], "charts/gradient_steps_per_second": [[6000, 100.0]]}
     (tmp_path / "records" / "Hopper-v5__uniform__1.json").write_text(json.dumps(dict(timing=timing)))
-    script = [sys.executable, str(ROOT / "benchmarks" / "mbpo_epoch_time.py"), "--results", str(tmp_path)]
+    script = [sys.executable, str(ROOT / "benchmarks" / "reports" / "mbpo_epoch_time.py"), "--results", str(tmp_path)]
     done = subprocess.run(script, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     # the random-steps epoch (no SAC updates) left out; the total 60 + 5.5 + 200

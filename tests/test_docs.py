@@ -160,9 +160,9 @@ def command_problems(doc, command: str) -> list:
 
 # the flags whose values a tool reads as folders, and what such a folder of the repository must hold for it
 FOLDER_FLAGS = {"benchmarks/cells.py": {"--cells": ("records",)}, "benchmarks/aggregate.py": {"--results": ("records",)},
-                "benchmarks/mbpo_epoch_time.py": {"--results": ("records", "runs")},
-                "benchmarks/mbpo_hopper.py": {"--mbpo": ("records",), "--sac": ("records",)},
-                "benchmarks/figure1.py": {"--out": ("records", "runs")}}
+                "benchmarks/reports/mbpo_epoch_time.py": {"--results": ("records", "runs")},
+                "benchmarks/reports/mbpo_hopper.py": {"--mbpo": ("records",), "--sac": ("records",)},
+                "benchmarks/reports/figure1.py": {"--out": ("records", "runs")}}
 
 
 def values(tokens: list, flag: str) -> list:
@@ -202,7 +202,7 @@ def path_problems(doc, command: str) -> list:
     out = values(tokens, "--out")
     inputs_here = all((ROOT / v).exists() for flag in FOLDER_FLAGS.get(script, {}) for v in values(tokens, flag)
                       if not glob.has_magic(v))  # else the command reads a sweep still to be run, and writes beside it
-    if script in ("benchmarks/cells.py", "benchmarks/mbpo_hopper.py") and out and inputs_here \
+    if script in ("benchmarks/cells.py", "benchmarks/reports/mbpo_hopper.py") and out and inputs_here \
             and not (ROOT / out[0]).parent.is_dir():
         problems.append(f"{doc.name}: `{command}`: --out {out[0]}: no folder {Path(out[0]).parent}")
     return problems
@@ -274,7 +274,7 @@ def test_a_documented_glob_that_matches_files_or_a_folder_without_what_the_tool_
     doc.write_text("`python benchmarks/cells.py --cells benchmarks/results/cc150k/* --out benchmarks/results/cc150k/c.md`\n"
                    "`python benchmarks/aggregate.py --results benchmarks/results/cc150k/* --cells --score final`\n"
                    "`python benchmarks/aggregate.py --results fig4c_shared fig4c_separate`\n"
-                   "`python benchmarks/mbpo_epoch_time.py --results benchmarks/results/cc150k`\n"
+                   "`python benchmarks/reports/mbpo_epoch_time.py --results benchmarks/results/cc150k`\n"
                    "`python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper --out benchmarks/nowhere/c.md`\n"
                    "`python benchmarks/cells.py --cells benchmarks/results/cc150k/*/ --out benchmarks/results/cc150k/c.md`\n")
     problems = [p for d, c in doc_commands([doc]) for p in path_problems(d, c)]
@@ -284,7 +284,7 @@ def test_a_documented_glob_that_matches_files_or_a_folder_without_what_the_tool_
                p.endswith("--results benchmarks/results/cc150k/curves.png is not a folder with records/") for p in problems)
     assert "x.md: `python benchmarks/aggregate.py --results fig4c_shared fig4c_separate`: several --results folders " \
            "need --out" in problems
-    assert "x.md: `python benchmarks/mbpo_epoch_time.py --results benchmarks/results/cc150k`: --results " \
+    assert "x.md: `python benchmarks/reports/mbpo_epoch_time.py --results benchmarks/results/cc150k`: --results " \
            "benchmarks/results/cc150k is not a folder with records/ or runs/" in problems
     assert any(p.endswith("--out benchmarks/nowhere/c.md: no folder benchmarks/nowhere") for p in problems)
     assert not [p for p in problems if "cc150k/*/" in p]  # the folders alone: nothing wrong

@@ -1,5 +1,5 @@
-"""benchmarks/peer_sb3.py, Stable-Baselines3 beside our SAC and TD3. SB3 lives in its own environment
-(benchmarks/requirements-sb3.txt, ../venv-sb3 beside the repository); without it these tests are skipped."""
+"""benchmarks/reports/peer_sb3.py, Stable-Baselines3 beside our SAC and TD3. SB3 lives in its own environment
+(benchmarks/reports/requirements-sb3.txt, ../venv-sb3 beside the repository); without it these tests are skipped."""
 
 import json
 import re
@@ -17,7 +17,7 @@ pytestmark = pytest.mark.skipif(not SB3_PYTHON.exists(), reason="no Stable-Basel
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_sb3_runs_are_recorded_as_one_more_mode_with_our_evaluations(tmp_path, algo):
-    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "peer_sb3.py"), "--algo", algo, "--env-id", "Pendulum-v1",
+    command = [str(SB3_PYTHON), str(ROOT / "benchmarks" / "reports" / "peer_sb3.py"), "--algo", algo, "--env-id", "Pendulum-v1",
                "--seeds", "1", "--total-timesteps", "400", "--learning-starts", "200", "--eval-frequency", "300",
                "--eval-episodes", "2", "--out", str(tmp_path)]
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -72,7 +72,7 @@ def test_our_sac_update_is_sb3s_in_float64_once_it_takes_sb3s_two_loss_forms():
 
 
 QUIET_WARMUP = """
-import sys; sys.path.insert(0, "benchmarks")
+import sys; sys.path.insert(0, "benchmarks/reports")
 import gymnasium as gym, numpy as np, torch
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise

@@ -20,7 +20,7 @@ whether anything else differs. --double runs both sides in float64: float32 roun
 amplifies it, to 1e-3 within ~100 steps on Hopper), float64's stays near 1e-15, so a gap that is still there
 in float64 is a difference of the math.
 
-Runs in the SB3 environment (benchmarks/requirements-sb3.txt). Our side is the script's own functions; the
+Runs in the SB3 environment (benchmarks/reports/requirements-sb3.txt). Our side is the script's own functions; the
 loop's few lines between them (the loss of Eq. (5) with one component, the actor's and temperature's steps) are
 repeated here and must be kept as the scripts have them.
 """
@@ -38,7 +38,7 @@ from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: peer_sb3.py's settings
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reports"))  # benchmarks/reports/: peer_sb3.py's settings
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from peer_sb3 import evaluate, settings  # noqa: E402
 import maper_sac  # noqa: E402

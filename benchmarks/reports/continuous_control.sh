@@ -5,7 +5,7 @@
 # Seed-major: seed 1 of every mode and cell first, then seed 2, ...; within a seed, each mode in all three
 # cells before the next mode. benchmarks/run.py skips a run whose record (same command) exists, so the
 # same command picks a stopped sweep up where it stopped. One run at a time, one thread: the other core
-# stays free. Usage: benchmarks/continuous_control.sh [seeds...]   (default: 1 2 3 4 5)
+# stays free. Usage: benchmarks/reports/continuous_control.sh [seeds...]   (default: 1 2 3 4 5)
 # MODES="macn-per maper-flat" runs those modes instead of the sweep's three (the sampler experiment, docs/results.md).
 # ONLY="td3_hopper td3_halfcheetah" runs just those cells: two instances on disjoint cells fill two cores
 # (each cell folder takes one driver at a time; the SAC cell costs ~1.4x the TD3 pair per seed, docs/benchmarks.md).

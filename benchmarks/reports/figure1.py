@@ -14,7 +14,7 @@ or with --from-records, the runs' records in --out/records: their learning signa
 100 chunk means per series (the evaluations, 16 points in 150k steps, are kept whole), so the TD error is
 smoothed a little more there.
 
-  python benchmarks/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
+  python benchmarks/reports/figure1.py --out benchmarks/results/sac_humanoid_fig1 --at 50000 100000 150000
 
 The records of benchmarks/results/sac_humanoid_fig1 were made before records kept the learning signals, so that
 folder's figure is rebuilt only from its runs' TensorBoard folders (not committed): run its sweep again; the

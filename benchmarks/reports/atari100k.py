@@ -11,7 +11,7 @@ score with 95% stratified-bootstrap intervals (rliable, via benchmarks/aggregate
 the MaPER / PER time per gradient step per game. Plots: training.png (the training episodes' scores) and
 profile.png (the performance profile):
 
-  python benchmarks/atari100k.py --games RoadRunner KungFuMaster --modes maper per --seeds 1 2 \
+  python benchmarks/reports/atari100k.py --games RoadRunner KungFuMaster --modes maper per --seeds 1 2 \
       --workers 2 --out benchmarks/results/atari100k
 
 Mode `per` is plain DER (original network, PER on the cross-entropy: --model-heads none --replay per);
@@ -28,9 +28,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scores import SCORES  # benchmarks/scores.py, beside this file
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the tools one folder up: scores.py, aggregate.py
+from scores import SCORES  # noqa: E402  (benchmarks/scores.py, the published scores' one home)
 
 
 def normalised(game: str, score: float) -> float:
@@ -72,7 +73,7 @@ def main():
         rows = [r for r in csv.DictReader(f) if r["final_eval"] not in ("", "None")]
     for r in rows:  # no gradient step logged (learning never started): nan
         r["gps"] = float(r["gps"]) if r["gps"] not in ("", "None") else float("nan")
-    invocation = "python benchmarks/atari100k.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    invocation = "python benchmarks/reports/atari100k.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     lines = [f"`{invocation}`", "", "| game | mode | seed | score (10 episodes) | human-normalised | DER published (HNS) | gradient steps/s |",
              "|---|---|---|---|---|---|---|"]
     for game in args.games:
@@ -93,7 +94,7 @@ def summary(args, rows: list) -> str:
     """Per game: mean and spread over seeds, raw and human-normalised, beside DER's published score; over
     the games: IQM and mean human-normalised score with 95% stratified-bootstrap intervals (rliable, through
     benchmarks/aggregate.py), P(maper > per), and profile.png."""
-    import aggregate  # benchmarks/aggregate.py, beside this file
+    import aggregate  # benchmarks/aggregate.py, one folder up
 
     envs = [f"ALE/{g}-v5" for g in args.games]
     scores = {key: by_seed for key, by_seed in aggregate.load_scores(args.out).items()

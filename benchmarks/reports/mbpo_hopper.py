@@ -2,7 +2,7 @@
 MBPO's published curve, at a budget that one 3-hour work period can finish (30k env steps here; 60k on a machine
 that keeps a process 4-6 h):
 
-  python benchmarks/mbpo_hopper.py --budget 30000 --mbpo benchmarks/results/mbpo_hopper30k \
+  python benchmarks/reports/mbpo_hopper.py --budget 30000 --mbpo benchmarks/results/mbpo_hopper30k \
       --sac benchmarks/results/sac_hopper30k --out benchmarks/results/mbpo_hopper30k/report.md
 
 From the records of benchmarks/run.py (only runs of exit code 0 that reached the budget count), per seed at
@@ -23,10 +23,13 @@ Writes --out (markdown, also printed) and curves.png beside it.
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-import cells
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tools one folder up: cells.py
+import cells  # noqa: E402  (benchmarks/cells.py: one run's evaluation curve and score)
 
 PUBLISHED = {10_000: (360, 150), 15_000: (480, 180), 20_000: (550, 195), 25_000: (610, 170), 30_000: (710, 150),
              40_000: (920, 305), 50_000: (1_770, 770), 60_000: (2_660, None)}  # MBPO, Hopper-v2: (mean, std or None)
@@ -87,7 +90,7 @@ def verdict(runs: dict, budget: int) -> list:
              f"{'at or above' if mbpo >= GOOD else 'BELOW'} {GOOD} (the published 20k point)",
              f"- and {'above' if mbpo > sac else 'NOT above'} our SAC's {sac:,.0f} "
              f"({len(runs.get('SAC', {}))} seeds)",
-             f"- its hoppers' mean forward distance there: "
+             "- its hoppers' mean forward distance there: "
              + (f"{forward:.2f} m, {'at least' if forward >= FORWARD_MIN else 'BELOW'} {FORWARD_MIN} m"
                 if np.isfinite(forward) else "not in the records (run before evaluations logged it)")]
     met = mbpo >= GOOD and mbpo > sac and np.isfinite(forward) and forward >= FORWARD_MIN

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The continuous-control sweep's report, from the records in its cell folders (benchmarks/continuous_control.sh
+# The continuous-control sweep's report, from the records in its cell folders (benchmarks/reports/continuous_control.sh
 # and continuous_control_sb3.sh write them): per cell, cells.md with every mode's curve, final and mean
 # evaluation return per seed and the base check against sb3; over the cells, aggregate_final.md and
 # aggregate_mean.md (rliable: IQM, mean, P(X > Y), each mode over maper beside Table C.3), scores normalised by
@@ -10,7 +10,7 @@
 # ${OUT}_sampler/{td3_hopper,td3_halfcheetah} (macn-per, maper-flat), the same over all six modes there; with the
 # base check's extra TD3 Hopper runs in ${OUT}_base10/td3_hopper (our uniform seeds 6-10, SB3's seeds 6-10 and its
 # quiet-warm-up TD3), cells.md, aggregate_{final,mean}.md and late_lows.md of that cell there.
-# Usage: benchmarks/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
+# Usage: benchmarks/reports/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python}
@@ -22,7 +22,7 @@ for score in final mean; do
     --reference-file "$OUT/reference.json" --out "$OUT/aggregate_$score.md" > /dev/null
 done
 for cell in "${CELLS[@]}"; do
-  "$PYTHON" benchmarks/figure1.py --out "$cell" --from-records > /dev/null
+  "$PYTHON" benchmarks/reports/figure1.py --out "$cell" --from-records > /dev/null
 done
 DIAG="${OUT}_per_squared"
 if [[ -d "$DIAG/td3_hopper/records" && -d "$DIAG/td3_halfcheetah/records" ]]; then

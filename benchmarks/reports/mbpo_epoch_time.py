@@ -2,7 +2,7 @@
 `time/*` series of runs made by benchmarks/run.py: the records' `timing` (kept whole in every record since the
 Hopper 30k check), or, for a folder whose runs still have their TensorBoard logs, `runs/`. The 30k check's:
 
-  python benchmarks/mbpo_epoch_time.py --results benchmarks/results/mbpo_hopper30k
+  python benchmarks/reports/mbpo_epoch_time.py --results benchmarks/results/mbpo_hopper30k
 
 A short timing run of its own (epochs 5 and 6, steps 5,001-7,000, are the first two epochs of training after the
 default 5,000 random steps: model updates on 5-7k real transitions, 100k rollouts of horizon 1, 20,000 SAC
@@ -10,7 +10,7 @@ updates each):
 
   python benchmarks/run.py --script maper_mbpo.py --env-ids Hopper-v5 --modes uniform maper --seeds 1 \
       --total-timesteps 7000 --workers 1 --out mbpo_time --extra="--eval-episodes 0"
-  python benchmarks/mbpo_epoch_time.py --results mbpo_time
+  python benchmarks/reports/mbpo_epoch_time.py --results mbpo_time
 """
 
 import argparse
@@ -57,7 +57,7 @@ def main():
     if not runs:
         sys.exit(f"mbpo_epoch_time.py: error: {args.results} has no MBPO run's time/* series: neither records/ whose "
                  "records keep `timing` (run.py writes it since the Hopper 30k check) nor runs/ with TensorBoard logs")
-    print(f"`python benchmarks/mbpo_epoch_time.py {' '.join(sys.argv[1:])}`\n")
+    print(f"`python benchmarks/reports/mbpo_epoch_time.py {' '.join(sys.argv[1:])}`\n")
     print("| run | epoch (ending at step) | model training, s | rollouts, s | SAC updates, s | total, s | SAC updates/s |")
     print("|---|---|---|---|---|---|---|")
     for name, series in runs.items():

@@ -2,12 +2,12 @@
 
 The base check of the continuous-control results (docs/results.md): is our plain agent (`--replay uniform
 --model-heads none`) as good as a peer implementation of the same algorithm with the same settings? This
-runs SB3 (benchmarks/requirements-sb3.txt, its own virtual environment outside the repository; nothing else
+runs SB3 (benchmarks/reports/requirements-sb3.txt, its own virtual environment outside the repository; nothing else
 here needs SB3) and writes each run as benchmarks/run.py does, records/{env}__sb3__{seed}.json in --out, so
 that aggregate.py and the figures treat it as one more mode, `sb3`, beside the sweep's own in that folder.
 
-  python3 -m venv ../venv-sb3 && ../venv-sb3/bin/pip install -r benchmarks/requirements-sb3.txt
-  ../venv-sb3/bin/python benchmarks/peer_sb3.py --algo td3 --env-id HopperBulletEnv-v0 --seeds 1 2 3 \
+  python3 -m venv ../venv-sb3 && ../venv-sb3/bin/pip install -r benchmarks/reports/requirements-sb3.txt
+  ../venv-sb3/bin/python benchmarks/reports/peer_sb3.py --algo td3 --env-id HopperBulletEnv-v0 --seeds 1 2 3 \
       --total-timesteps 150000 --out benchmarks/results/cc150k/td3_hopper
 
 A seed whose record exists (exit code 0, the same command) is skipped, so the command picks a stopped set
@@ -54,7 +54,9 @@ import gymnasium as gym
 import numpy as np
 import pybullet_envs_gymnasium  # noqa: F401  (registers the *BulletEnv-v0 ids)
 import torch
-from run import environment, git_commit, stamp, write_atomically  # benchmarks/run.py: the same provenance and records
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tools one folder up: run.py
+from run import environment, git_commit, stamp, write_atomically  # noqa: E402  (the same provenance and records)
 
 PACKAGES = ("torch", "gymnasium", "numpy", "pybullet", "pybullet_envs_gymnasium", "stable-baselines3")
 
@@ -170,7 +172,7 @@ def main():
         import stable_baselines3
     except ImportError:
         parser.error("Stable-Baselines3 is not installed here; make its environment with: python3 -m venv ../venv-sb3 "
-                     "&& ../venv-sb3/bin/pip install -r benchmarks/requirements-sb3.txt")
+                     "&& ../venv-sb3/bin/pip install -r benchmarks/reports/requirements-sb3.txt")
     try:
         gym.spec(args.env_id)
     except gym.error.Error as e:
@@ -181,15 +183,15 @@ def main():
     commit = git_commit()  # of the code that runs, taken before it runs
     print(f"stable-baselines3 {stable_baselines3.__version__}, {args.algo} on {args.env_id}, seeds {args.seeds}", flush=True)
     for seed in args.seeds:
-        command = shlex.join(["benchmarks/peer_sb3.py", "--algo", args.algo, "--env-id", args.env_id, "--seed", str(seed),
-                              "--total-timesteps", str(args.total_timesteps), "--learning-starts",
-                              str(args.learning_starts), "--eval-frequency",
+        command = shlex.join(["benchmarks/reports/peer_sb3.py", "--algo", args.algo, "--env-id", args.env_id,
+                              "--seed", str(seed), "--total-timesteps", str(args.total_timesteps),
+                              "--learning-starts", str(args.learning_starts), "--eval-frequency",
                               str(args.eval_frequency), "--eval-episodes", str(args.eval_episodes)]
                              + (["--warmup-noise", "off"] if args.warmup_noise == "off" else []))
         path = records / f"{args.env_id.replace('/', '_')}__{mode(args)}__{seed}.json"
         if path.exists():
             old = json.loads(path.read_text())
-            if old["command"] != command:
+            if shlex.split(old["command"])[1:] != shlex.split(command)[1:]:  # the script's path aside: it moved once
                 sys.exit(f"peer_sb3.py: error: {path} was made with another command: {old['command']} (now {command})")
             if old["returncode"] == 0:
                 print(f"seed {seed}: done already ({path})", flush=True)
