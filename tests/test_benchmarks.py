@@ -729,3 +729,39 @@ def test_a_record_keeps_mbpos_epoch_times_whole_and_nothing_for_a_script_without
     assert run.timing(mbpo) == {"charts/gradient_steps_per_second": gps, "time/rollouts_s": [(6000, 5.0)],
                                 "time/sac_updates_s": [(5000, 0.0), (6000, 500.0), (7000, 533.3)]}
     assert run.timing({"charts/gradient_steps_per_second": gps, "losses/qf_loss": [(6000, 1.0)]}) == {}  # SAC's
+
+
+def test_plumbing_share_classifies_each_statement_by_its_rule():
+    import plumbing_share
+
+    text = '''if __name__ == "__main__":
+    import signal
+import numpy as np
+
+
+class Args:
+    """flags"""
+    seed: int = 1
+    """the seed"""
+
+
+def update(x, writer):
+    """one step"""
+    y = x * 2  # algorithm
+    writer.add_scalar("y", y, 0)
+    return y
+
+
+if __name__ == "__main__":
+    args = Args()
+    for step in range(3):
+        y = update(step, None)
+        env.step(y)
+        print(y)
+'''
+    m = plumbing_share.measure(text)
+    kinds = {n: k[0] for n, k in m["kinds"].items()}
+    # the guard and the import, Args' two lines, update's def/y/writer/return, then main's lines
+    assert kinds == {1: "p", 2: "p", 3: "p", 6: "p", 8: "p", 12: "a", 14: "a", 15: "p", 16: "a", 19: "a", 20: "a",
+                     21: "a", 22: "a", 23: "a", 24: "p"}
+    assert m["code"] == 15 and m["plumbing"] == pytest.approx(7 / 15) and m["first_step"] == 4
