@@ -630,8 +630,8 @@ def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_
     # MBPO's window: (600 + 700) / 2 = 650 >= 550, above SAC's (200 + 300 + 400) / 3 = 300; forward (2 + 3) / 2
     assert "criterion (over the 3 evaluations 20k-30k that every run has): MBPO's mean evaluation return 650 (2 seeds) " \
            "is at or above 550" in text
-    assert "- and above our SAC's 300 (1 seeds)" in text and "forward distance there: 2.50 m, at least 0.5 m" in text
-    assert "criterion MET" in text
+    assert "- and above our SAC's 300 (1 seed)" in text and "forward distance there: 2.50 m, at least 0.5 m" in text
+    assert "criterion MET on 2 of the protocol's 3 seeds: not yet the check's verdict" in text
     assert (tmp_path / "curves.png").exists()
     # a third seed that scores by standing still: the mean return still passes, the forward distance does not
     record("mbpo", "maper_mbpo.py", "uniform", 3, [1000] * 5, forward=[0.01] * 5)
@@ -641,7 +641,7 @@ def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_
     text = mbpo_hopper.report(runs, short, 30_000, tmp_path / "report.md")
     assert "return 767 (3 seeds) is at or above 550" in text  # (600 + 700 + 1000) / 3
     assert "forward distance there: 1.67 m" in text  # (2 + 3 + 0.01) / 3
-    assert "criterion MET" in text and "stopped short: MBPO seed 4" in text
+    assert "criterion MET\n" in text and "stopped short: MBPO seed 4" in text  # three seeds: the verdict
     record("mbpo", "maper_mbpo.py", "uniform", 1, [1000] * 5, forward=[0.0] * 5)
     record("mbpo", "maper_mbpo.py", "uniform", 2, [1000] * 5, forward=[0.1] * 5)
     text = mbpo_hopper.report(*mbpo_hopper.load(30_000, tmp_path / "mbpo", tmp_path / "sac"), 30_000, tmp_path / "r.md")

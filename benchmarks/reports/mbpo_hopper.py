@@ -36,6 +36,7 @@ PUBLISHED = {10_000: (360, 150), 15_000: (480, 180), 20_000: (550, 195), 25_000:
 WINDOW_START = 20_000  # the criterion's window: the evaluations from here to the budget
 GOOD = 550  # the published mean at 20k, the lowest in the window
 FORWARD_MIN = 0.5  # metres: a hopper that moves at all goes further in an episode than this
+SEEDS = 3  # the protocol's seeds per mode: fewer give a partial verdict
 MODES = {("maper_mbpo.py", "uniform"): "MBPO", ("maper_mbpo.py", "maper"): "MBPO + MaPER",
          ("maper_sac.py", "uniform"): "SAC"}
 PARTS = ["model_training", "rollouts", "sac_updates"]  # maper_mbpo.py's time/{part}_s, one value per epoch
@@ -76,6 +77,10 @@ def window_mean(series: list, steps: list) -> float:
     return float(np.mean([at(series, s) for s in steps])) if steps else float("nan")
 
 
+def seeds(n: int) -> str:
+    return f"{n} seed" + ("" if n == 1 else "s")
+
+
 def verdict(runs: dict, budget: int) -> list:
     """The criterion's lines: plain MBPO's mean evaluation return over the window against 550 and our SAC's, and
     its forward distance."""
@@ -86,15 +91,17 @@ def verdict(runs: dict, budget: int) -> list:
     mbpo, forward = mean("MBPO", "curve"), mean("MBPO", "eval_forward")
     sac = mean("SAC", "curve") if "SAC" in runs else float("nan")
     where = f"over the {len(steps)} evaluations {steps[0] // 1000}k-{steps[-1] // 1000}k that every run has"
-    lines = [f"criterion ({where}): MBPO's mean evaluation return {mbpo:,.0f} ({len(runs['MBPO'])} seeds) is "
+    lines = [f"criterion ({where}): MBPO's mean evaluation return {mbpo:,.0f} ({seeds(len(runs['MBPO']))}) is "
              f"{'at or above' if mbpo >= GOOD else 'BELOW'} {GOOD} (the published 20k point)",
              f"- and {'above' if mbpo > sac else 'NOT above'} our SAC's {sac:,.0f} "
-             f"({len(runs.get('SAC', {}))} seeds)",
+             f"({seeds(len(runs.get('SAC', {})))})",
              "- its hoppers' mean forward distance there: "
              + (f"{forward:.2f} m, {'at least' if forward >= FORWARD_MIN else 'BELOW'} {FORWARD_MIN} m"
                 if np.isfinite(forward) else "not in the records (run before evaluations logged it)")]
     met = mbpo >= GOOD and mbpo > sac and np.isfinite(forward) and forward >= FORWARD_MIN
-    return lines + [f"criterion {'MET' if met else 'NOT MET'}"]
+    partial = (f" on {len(runs['MBPO'])} of the protocol's {SEEDS} seeds: not yet the check's verdict"
+               if len(runs["MBPO"]) < SEEDS else "")
+    return lines + [f"criterion {'MET' if met else 'NOT MET'}{partial}"]
 
 
 def epoch_minutes(record: dict) -> str:
