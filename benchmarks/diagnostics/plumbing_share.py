@@ -95,18 +95,17 @@ def classify(tree: ast.Module, lines: list) -> dict:
                     any(isinstance(t, ast.Name) and t.id in PLUMBING_DEFS for t in
                         (node.targets if isinstance(node, ast.Assign) else [node.target])):
                 mark(node.lineno, node.end_lineno, "plumbing")
+            elif isinstance(node, ast.ExceptHandler):
+                mark(node.lineno, node.body[0].lineno - 1, "plumbing")
+                visit(node.body, "plumbing")
             elif bodies:
                 first_body = min(getattr(node, b)[0].lineno for b in bodies if b != "handlers")
-                handlers = isinstance(node, ast.Try) or isinstance(node, ast.ExceptHandler)
-                kind = inherited or ("plumbing" if handlers or is_plumbing(header_names(node)) else "algorithm")
+                kind = inherited or ("plumbing" if isinstance(node, ast.Try) or is_plumbing(header_names(node)) else "algorithm")
                 mark(node.lineno, first_body - 1, kind)
                 for b in bodies:
                     visit(getattr(node, b), inherited or ("plumbing" if kind == "plumbing" and
                                                           isinstance(node, (ast.With, ast.Try)) and b != "body"
                                                           else None))
-            elif isinstance(node, ast.ExceptHandler):
-                mark(node.lineno, node.body[0].lineno - 1, "plumbing")
-                visit(node.body, "plumbing")
             else:
                 mark(node.lineno, node.end_lineno, inherited or ("plumbing" if is_plumbing(names(node)) else "algorithm"))
 
