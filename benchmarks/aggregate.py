@@ -8,7 +8,8 @@ the edge of the statistical precipice") ask for them, computed with their `rliab
   profile.png        the performance profile: the fraction of runs above each normalised score
 
 Scores are normalised per env by given reference scores (Atari: (score - random) / (human - random),
-with --reference atari), or else by the min and max of all the runs of that env (--reference minmax).
+with --reference atari), or else by the min and max of all the runs of that env (--reference minmax); one
+env with no honest reference (Humanoid at 150k) is compared on its raw returns (--reference raw).
 Only complete seeds enter the aggregates across envs: a mode's seeds must have a result in every env.
 
   python benchmarks/aggregate.py --results benchmarks/results/atari100k_der --reference atari
@@ -245,8 +246,9 @@ def report(scores: dict, envs: list, modes: list, reference: dict | None, label:
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, nargs="+", required=True, help="benchmarks/run.py --out folders")
-    parser.add_argument("--reference", choices=["atari", "minmax"], default="minmax",
-                        help="atari: human-normalised (random and human scores of benchmarks/scores.py); minmax: per env")
+    parser.add_argument("--reference", choices=["atari", "minmax", "raw"], default="minmax",
+                        help="atari: human-normalised (random and human scores of benchmarks/scores.py); minmax: per env; "
+                             "raw: the returns themselves, for one env that has no honest reference score")
     parser.add_argument("--reference-file", type=Path, default=None,
                         help="a JSON file {env (or cell): [low, high]} to normalise by, (score - low) / (high - low); "
                              "e.g. a random policy's score and a published one")
@@ -289,6 +291,11 @@ def main():
     if args.reference == "atari":
         reference = atari_reference()
         label = "human-normalised"
+    if args.reference == "raw":  # (s - 0) / (1 - 0): the returns as they are; only one env's may be pooled
+        if len(envs) > 1:
+            parser.error(f"--reference raw pools the returns of one env only (found {envs}): raw returns of "
+                         "different envs are on different scales; give --envs, or normalise")
+        reference, label = {env: (0.0, 1.0) for env in envs}, "raw return"
     if args.reference_file:
         reference = {key: tuple(bounds) for key, bounds in json.loads(args.reference_file.read_text()).items()}
         label = f"normalised by {args.reference_file.name}"

@@ -67,6 +67,26 @@ def test_only_seeds_that_every_env_has_enter_the_aggregates():
     assert matrices["x"].shape == (2, 2)
 
 
+
+def test_raw_returns_of_one_env_are_compared_as_they_are_and_two_envs_are_refused(tmp_path):
+    (tmp_path / "records").mkdir()
+    # x's mean evaluation returns 20 and 40 (curves 10, 30 and 30, 50), y's 100 and 100
+    for mode, seed, curve in (("x", 1, [10.0, 30.0]), ("x", 2, [30.0, 50.0]), ("y", 1, [100.0, 100.0]), ("y", 2, [90.0, 110.0])):
+        record = dict(env_id="Env-v0", mode=mode, seed=seed, returncode=0, curve=[[100, curve[0]], [200, curve[1]]])
+        (tmp_path / "records" / f"Env-v0__{mode}__{seed}.json").write_text(json.dumps(record))
+    command = [sys.executable, str(ROOT / "benchmarks" / "aggregate.py"), "--results", str(tmp_path), "--score", "mean",
+               "--reference", "raw"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    text = (tmp_path / "aggregate.md").read_text()
+    assert "| Env-v0 | x | 2 | 30.0 [20.0, 40.0] | 30.000 |" in text  # the mean of 20 and 40, not rescaled
+    assert "| y | 2 | 100.000 [100.000, 100.000] | 100.000 [100.000, 100.000] |" in text
+    assert "P(x > y) = 0.000 [0.000, 0.000]" in text
+    record = dict(env_id="Other-v0", mode="x", seed=1, returncode=0, curve=[[100, 1.0]])
+    (tmp_path / "records" / "Other-v0__x__1.json").write_text(json.dumps(record))
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2 and "pools the returns of one env only" in result.stderr
+
 FLAGS = ("--learning-starts 200 --batch-size 16 --hidden-sizes 16 16 --train-frequency 50 --gradient-steps 5 "
          "--loss-window 5 --eval-frequency 300 --eval-episodes 1 --no-cuda")
 
@@ -165,6 +185,10 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
     assert rows[2] == "| a | 2 | 4 | 1.2 | 400 | +3.5 | -1.5 | 150.0 |"
     assert rows[3] == "| b | 2 | 1 | 0.4 | 300 | +3.5 | -1.5 | 150.0 |"
     assert rows[4] == "| c | 2 | 1 | 0.8 | 400 | +3.5 | -1.5 | 150.0 |"
+    # each seed alone: seed 1's Q - G is 11 - 8 at 200 and 9 - 10 at 400, seed 2's 12 - 8 and 9 - 11; its own final return
+    assert rows[10] == "| a | 1 | 4 | 1.2 | 400 | +3.0 | -1.0 | 100.0 |"
+    assert rows[11] == "| a | 2 | 4 | 1.2 | 400 | +4.0 | -2.0 | 200.0 |"
+    assert rows[15] == "| c | 2 | 1 | 0.8 | 400 | +4.0 | -2.0 | 200.0 |" and len(rows) == 16
     assert (tmp_path / "figure1.png").stat().st_size > 10_000
     # the same runs as records (what outlives the TensorBoard folders): the same numbers
     (tmp_path / "records").mkdir()
@@ -191,7 +215,8 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
     record = json.loads((tmp_path / "records" / "Env-v0__a__1.json").read_text())
     record.update(env_id="Env-v0", command="python /x/maper_sac.py --seed 1")
     (tmp_path / "records" / "Env-v0__a__1.json").write_text(json.dumps(record))
-    assert figure1.title(tmp_path, {"a": runs["a"][:1]}) == "Figure 1: SAC on Env-v0, a 1 seed"
+    assert list(runs["a"]) == [1, 2]
+    assert figure1.title(tmp_path, {"a": {1: runs["a"][1]}}) == "Figure 1: SAC on Env-v0, a 1 seed"
 
 
 def results_without_timings(out) -> list:

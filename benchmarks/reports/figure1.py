@@ -8,7 +8,8 @@
 Beside figure1.png it writes figure1.md with the numbers the figure is read by: per mode, the (smoothed)
 TD error at given steps, the first env step at which it falls below half its peak (the peak taken after a
 warm-up: the TD error spikes as learning starts, and that spike halves within a few thousand steps in
-every mode), and Q estimate minus discounted return at the same steps. It reads the TensorBoard logs
+every mode), and Q estimate minus discounted return at the same steps; then the same read-outs of each
+seed alone, the spread behind the means. It reads the TensorBoard logs
 in --out/runs (run folders named {env}__{mode}__{seed}), or, where those are gone (they are not committed)
 or with --from-records, the runs' records in --out/records: their learning signals are thinned to at most
 100 chunk means per series (the evaluations, 16 points in 150k steps, are kept whole), so the TD error is
@@ -34,32 +35,34 @@ STYLES = {"losses/td_error": "-", "losses/reward_error": "--", "losses/transitio
 
 
 def read_runs(out: Path) -> dict:
-    """{mode: [scalars of each seed's run]}, scalars as {tag: (steps, values)}."""
-    runs = defaultdict(list)
+    """{mode: {seed: scalars of that seed's run}}, scalars as {tag: (steps, values)}, seeds in ascending order."""
+    runs = defaultdict(dict)
     for run_dir in sorted((out / "runs").iterdir()):
         parts = run_dir.name.split("__")
-        if len(parts) != 3:
+        if len(parts) != 3 or not parts[2].isdigit():
             continue
         events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
         events.Reload()
-        runs[parts[1]].append({tag: (np.array([e.step for e in events.Scalars(tag)]),
-                                     np.array([e.value for e in events.Scalars(tag)])) for tag in events.Tags()["scalars"]})
-    return dict(runs)
+        runs[parts[1]][int(parts[2])] = {tag: (np.array([e.step for e in events.Scalars(tag)]),
+                                               np.array([e.value for e in events.Scalars(tag)]))
+                                         for tag in events.Tags()["scalars"]}
+    return {mode: dict(sorted(seeds.items())) for mode, seeds in runs.items()}
 
 
 def read_records(out: Path) -> dict:
     """The same as read_runs, from the runs' records (benchmarks/run.py's records/{run}.json of exit code 0)."""
     import json
 
-    runs = defaultdict(list)
+    runs = defaultdict(dict)
     for path in sorted((out / "records").glob("*.json")):
         record = json.loads(path.read_text())
         if record.get("returncode") != 0 or not record.get("learning"):
             continue  # a failed run, or a peer's (peer_sb3.py's `sb3`), which logs no learning signals
         series = dict(record.get("learning", {}), **{"eval/episodic_return": record["curve"]})
-        runs[record["mode"]].append({tag: (np.array([s for s, _ in points]), np.array([v for _, v in points], float))
-                                     for tag, points in series.items() if points})
-    return dict(runs)
+        runs[record["mode"]][int(record["seed"])] = {tag: (np.array([s for s, _ in points]),
+                                                           np.array([v for _, v in points], float))
+                                                     for tag, points in series.items() if points}
+    return {mode: dict(sorted(seeds.items())) for mode, seeds in runs.items()}
 
 
 def title(out: Path, runs: dict) -> str:
@@ -84,9 +87,9 @@ def smooth(values: np.ndarray, width: int) -> np.ndarray:
     return (sums[1:] - sums[np.maximum(np.arange(1, len(values) + 1) - width, 0)]) / counts
 
 
-def across_seeds(seed_runs: list, tag: str, width: int = 1):
+def across_seeds(seed_runs: dict, tag: str, width: int = 1):
     """Steps common to every seed, and the mean, min and max over seeds of the (smoothed) series."""
-    series = [run[tag] for run in seed_runs if tag in run]
+    series = [run[tag] for run in seed_runs.values() if tag in run]
     if not series:
         return None
     length = min(len(steps) for steps, _ in series)
@@ -113,16 +116,16 @@ def value_at(steps: np.ndarray, values: np.ndarray, step: int):
 
 
 def summary(runs: dict, width: int, at: list, warmup: int) -> list:
-    """figure1.md's table: per mode, the TD error at the `at` steps and when it halved, Q - G at the same steps."""
-    lines = ["| mode | seeds | " + " | ".join(f"TD error at {s:,}" for s in at)
-             + f" | TD error below half its peak (after {warmup:,} steps) at step | "
-             + " | ".join(f"Q - G at {s:,}" for s in at) + " | final eval return |",
-             "|---|---|" + "---|" * (2 * len(at) + 2)]
+    """figure1.md's tables: per mode (the figure's curves, means over seeds) and then per seed (the seeds' spread),
+    the TD error at the `at` steps and when it halved, Q - G at the same steps, the final evaluation return."""
+    header = (" | " + " | ".join(f"TD error at {s:,}" for s in at)
+              + f" | TD error below half its peak (after {warmup:,} steps) at step | "
+              + " | ".join(f"Q - G at {s:,}" for s in at) + " | final eval return |")
 
     def fmt(value, spec: str) -> str:
         return "n/a" if value is None else format(value, spec)
 
-    for mode, seed_runs in runs.items():
+    def cells(seed_runs: dict) -> str:
         td = across_seeds(seed_runs, "losses/td_error", width)
         tds = [fmt(value_at(td[0], td[1], step) if td else None, ".3g") for step in at]
         half = half_peak_step(td[0], td[1], warmup) if td else None
@@ -131,7 +134,13 @@ def summary(runs: dict, width: int, at: list, warmup: int) -> list:
         final = across_seeds(seed_runs, "eval/episodic_return")
         final = "n/a" if final is None else f"{final[1][-1]:.1f}"
         half = "never" if half is None else f"{half:,}"
-        lines.append(f"| {mode} | {len(seed_runs)} | " + " | ".join(tds) + f" | {half} | " + " | ".join(gaps) + f" | {final} |")
+        return " | ".join(tds) + f" | {half} | " + " | ".join(gaps) + f" | {final} |"
+
+    lines = ["| mode | seeds" + header, "|---|---|" + "---|" * (2 * len(at) + 2)]
+    lines += [f"| {mode} | {len(seed_runs)} | " + cells(seed_runs) for mode, seed_runs in runs.items()]
+    lines += ["", "Each seed's own read-outs (its smoothed TD error, its Q - G), the spread behind the means above:", "",
+              "| mode | seed" + header, "|---|---|" + "---|" * (2 * len(at) + 2)]
+    lines += [f"| {mode} | {seed} | " + cells({seed: run}) for mode, seed_runs in runs.items() for seed, run in seed_runs.items()]
     return lines
 
 
@@ -158,7 +167,7 @@ def main():
                          f"TensorBoard folders in {args.out / 'runs'}, which are not committed: run the sweep again")
         parser.error(f"no finished runs in {args.out / ('records' if from_records else 'runs')}")
     if args.at is None:  # a third, two thirds and the end of the longest run
-        last = max(int(steps[-1]) for seed_runs in runs.values() for scalars in seed_runs
+        last = max(int(steps[-1]) for seed_runs in runs.values() for scalars in seed_runs.values()
                    for tag, (steps, _) in scalars.items() if tag in ("eval/q_estimate", "losses/td_error") and len(steps))
         args.at = [round(last / 3), round(2 * last / 3), last]
 
