@@ -3,8 +3,9 @@ cell, every mode's evaluation curve with its 95% interval over seeds on one plot
 records among them), a table of the final return and the mean evaluation return (the area under the curve over
 its length) per mode, every seed, the wall-clock time of a run (what a run costs: the mean of the records'
 `run_wall_s`, the whole run's time over its driver calls, or, in records made before it existed, of `wall_s` over
-the runs that were not resumed, since that is the last call's alone), and the base check: is our plain agent
-(`uniform`) within the peer's (`sb3`) 95% bootstrap interval of the mean, or above it?
+the runs that were not resumed, since that is the last call's alone), where the records keep them the episode
+length and forward distance at the evaluations, and, in a cell with Stable-Baselines3's `sb3` runs, the base check:
+is our plain agent (`uniform`) within the peer's 95% bootstrap interval of the mean, or above it?
 
   python benchmarks/cells.py --cells benchmarks/results/cc150k/td3_hopper benchmarks/results/cc150k/td3_halfcheetah \
       benchmarks/results/cc150k/sac_hopper --out benchmarks/results/cc150k/cells.md
@@ -54,6 +55,40 @@ def load_cell(*folders: Path) -> tuple:
     return dict(order), minutes, title
 
 
+def load_gaits(*folders: Path) -> dict:
+    """{mode: {seed: (lengths, forwards)}} of the finished runs whose records keep their evaluations' mean episode
+    length and forward distance (eval_lengths, eval_forward: records made after the MBPO check added them), each
+    the values at the evaluations in order; a return alone cannot tell a walker from one that stands or falls."""
+    gaits = {}
+    for path in [path for folder in folders for path in sorted((folder / "records").glob("*.json"))]:
+        record = json.loads(path.read_text())
+        if record.get("returncode") == 0 and record.get("eval_lengths"):
+            gaits.setdefault(record["mode"], {})[int(record["seed"])] = (
+                [v for _, v in record["eval_lengths"]], [v for _, v in record.get("eval_forward") or []])
+    return gaits
+
+
+def gait_table(gaits: dict, order: list) -> list:
+    """Per mode: the episode length and the forward distance at the last evaluation and over all of them (mean ±
+    std over seeds), each seed's final length; [] when no record keeps them."""
+    if not gaits:
+        return []
+    lines = ["| mode | seeds | final episode length, mean ± std | every seed | mean episode length over the evaluations "
+             "| final forward distance, m | mean forward distance, m |", "|---|---|---|---|---|---|---|"]
+
+    def spread(values: list, spec: str) -> str:
+        return f"{np.mean(values):{spec}} ± {np.std(values):{spec}}" if values else "n/a"
+
+    for mode in [m for m in order if m in gaits] + sorted(set(gaits) - set(order)):
+        by_seed = dict(sorted(gaits[mode].items()))
+        lengths, forwards = [g[0] for g in by_seed.values()], [g[1] for g in by_seed.values() if g[1]]
+        lines.append(f"| {mode} | {len(by_seed)} | {spread([l[-1] for l in lengths], '.0f')} | "
+                     + ", ".join(f"{l[-1]:.0f} ({s})" for s, (l, _) in by_seed.items())
+                     + f" | {spread([np.mean(l) for l in lengths], '.0f')} | {spread([f[-1] for f in forwards], '.2f')} "
+                     f"| {spread([np.mean(f) for f in forwards], '.2f')} |")
+    return lines
+
+
 def scores(curves: dict) -> tuple:
     """{seed: final return}, {seed: mean of the evaluations} of one mode's curves."""
     return ({seed: c[-1][1] for seed, c in curves.items()}, {seed: float(np.mean([v for _, v in c])) for seed, c in curves.items()})
@@ -62,7 +97,9 @@ def scores(curves: dict) -> tuple:
 def base_check(runs: dict) -> list:
     """Lines saying, for the final return and the mean evaluation, whether uniform's mean over seeds lies within
     sb3's 95% bootstrap interval (rliable, over seeds) or above it."""
-    if "uniform" not in runs or "sb3" not in runs:
+    if "sb3" not in runs:
+        return []  # a cell with no peer runs (Humanoid) has no base check to make
+    if "uniform" not in runs:
         return ["base check: needs both `uniform` and `sb3` runs"]
     lines = []
     for i, name in enumerate(("final return", "mean evaluation return")):
@@ -122,7 +159,10 @@ def report(folders: list, out: Path) -> str:
                     f"{v:.0f} ({s})" for s, v in sorted(by_seed.items())) + " |"
             cost = minutes.get(mode, [])
             lines.append(row + (f" {np.mean(cost):.0f} ({len(cost)}) |" if cost else " n/a |"))
-        lines += [""] + base_check(runs) + [""]
+        gaits = gait_table(load_gaits(*group), list(runs))
+        lines += ["", "Episode length and forward distance at the evaluations:", ""] + gaits if gaits else []
+        check = base_check(runs)
+        lines += [""] + (check + [""] if check else [])
         if runs:
             save(figure([(title, runs)]), out.with_name(f"{name}_curves.png"))
             lines += [f"![{title}]({name}_curves.png)", ""]

@@ -484,6 +484,28 @@ def test_the_cell_report_tables_every_seed_and_checks_the_base_against_the_peer(
     assert fig.axes[0].lines[1].get_ydata().tolist() == [600.0, 50.0]  # uniform's mean over its seeds
 
 
+
+def test_the_cell_report_gives_episode_lengths_and_forward_distances_where_records_keep_them(tmp_path):
+    import cells
+
+    cell = tmp_path / "sac_humanoid"
+    (cell / "records").mkdir(parents=True)
+    # uniform: seed 1 stands still (lengths 100 then 300, forward 0 then 0.2), seed 2 walks (100 then 100, 1 then 3)
+    for seed, lengths, forwards in ((1, [100.0, 300.0], [0.0, 0.2]), (2, [100.0, 100.0], [1.0, 3.0])):
+        record = dict(env_id="HumanoidBulletEnv-v0", mode="uniform", seed=seed, returncode=0, command="maper_sac.py",
+                      curve=[[10, 1.0], [20, 2.0]], eval_lengths=[[10, lengths[0]], [20, lengths[1]]],
+                      eval_forward=[[10, forwards[0]], [20, forwards[1]]])
+        (cell / "records" / f"HumanoidBulletEnv-v0__uniform__{seed}.json").write_text(json.dumps(record))
+    older = dict(env_id="HumanoidBulletEnv-v0", mode="maper", seed=1, returncode=0, curve=[[10, 1.0], [20, 2.0]])
+    (cell / "records" / "HumanoidBulletEnv-v0__maper__1.json").write_text(json.dumps(older))  # kept no lengths
+    text = cells.report([cell], tmp_path / "cells.md")
+    # final lengths 300, 100: 200 +- 100; mean lengths 200, 100: 150 +- 50; final forward 0.2, 3: 1.60 +- 1.40;
+    # mean forward 0.1, 2: 1.05 +- 0.95
+    assert "| uniform | 2 | 200 ± 100 | 300 (1), 100 (2) | 150 ± 50 | 1.60 ± 1.40 | 1.05 ± 0.95 |" in text
+    assert "| maper | 1 |" in text and text.count("| maper |") == 1  # in the returns' table only
+    assert "base check" not in text  # no peer runs in this cell: nothing to check
+    assert cells.gait_table({}, ["uniform"]) == []
+
 def test_folders_of_one_name_are_one_cell_and_a_run_in_two_of_them_is_refused(tmp_path):
     import cells
 
