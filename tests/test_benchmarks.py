@@ -745,6 +745,49 @@ def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split
     assert late_lows.upper_tail(10, 5, 5, 4) == pytest.approx(26 / 252)  # the base check's 4 of 5 runs against 1 of 5
 
 
+
+def toy_record(env_id: str, mode: str, seed: int, script: str) -> dict:
+    """A finished run's record with a curve, gaits and learning signals: what the report builders read."""
+    steps = [50, 100, 150]
+    return dict(env_id=env_id, mode=mode, seed=seed, returncode=0, command=f"python {script} --seed {seed}",
+                curve=[[s, 10.0 * seed + s / 10] for s in steps], eval_lengths=[[s, 20.0 + s] for s in steps],
+                eval_forward=[[s, s / 100] for s in steps],
+                learning={"losses/td_error": [[s, 100.0 / s] for s in range(10, 160, 10)],
+                          "eval/q_estimate": [[s, 5.0] for s in steps], "eval/discounted_return": [[s, 4.0] for s in steps]})
+
+
+def test_the_report_scripts_run_from_any_folder_and_write_their_reports(tmp_path):
+    # the shell builders cd to the repository's root themselves (a move into reports/ once left them one level short)
+    out = tmp_path / "sac_humanoid150k"
+    (out / "records").mkdir(parents=True)
+    for mode in ("uniform", "per", "maper"):
+        for seed in (1, 2):
+            record = toy_record("HumanoidBulletEnv-v0", mode, seed, "maper_sac.py")
+            (out / "records" / f"HumanoidBulletEnv-v0__{mode}__{seed}.json").write_text(json.dumps(record))
+    env = dict(os.environ, PYTHON=sys.executable, OUT=str(out))
+    done = subprocess.run(["bash", str(ROOT / "benchmarks" / "reports" / "humanoid.sh")], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "(" + str(out / "records") + ": uniform per maper)" in done.stdout  # maper-flat has no records yet
+    # seed 1's mean evaluation return 20, seed 2's 30 in every mode: raw returns, not rescaled
+    assert "| HumanoidBulletEnv-v0 | maper | 2 | 25.0 [20.0, 30.0] | 25.000 |" in (out / "aggregate_mean.md").read_text()
+    assert "P(maper > uniform) = 0.500" in (out / "aggregate_final.md").read_text()
+    assert "| uniform | 2 | 170 ± 0 | 170 (1), 170 (2) | 120 ± 0 | 1.50 ± 0.00 | 1.00 ± 0.00 |" in (out / "cells.md").read_text()
+    figure = (out / "figure1.md").read_text().splitlines()  # Q - G = 5 - 4; the final return the seeds' 25 and 35
+    assert figure[2].startswith("| maper | 2 | ") and figure[2].endswith(" | +1.0 | +1.0 | +1.0 | 30.0 |")
+    cc = tmp_path / "cc150k"
+    for cell, script, env_id in (("td3_hopper", "maper_td3.py", "HopperBulletEnv-v0"),
+                                 ("td3_halfcheetah", "maper_td3.py", "HalfCheetahBulletEnv-v0"),
+                                 ("sac_hopper", "maper_sac.py", "HopperBulletEnv-v0")):
+        (cc / cell / "records").mkdir(parents=True)
+        for mode in ("uniform", "maper"):
+            (cc / cell / "records" / f"{env_id}__{mode}__1.json").write_text(json.dumps(toy_record(env_id, mode, 1, script)))
+    (cc / "reference.json").write_text(json.dumps({cell: [0.0, 100.0] for cell in ("td3_hopper", "td3_halfcheetah", "sac_hopper")}))
+    done = subprocess.run(["bash", str(ROOT / "benchmarks" / "reports" / "continuous_control_report.sh")], cwd=tmp_path,
+                          env=dict(env, OUT=str(cc)), capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert all((cc / name).exists() for name in ("cells.md", "aggregate_final.md", "td3_hopper/figure1.md"))
+
 @pytest.mark.parametrize("tool, flags", [("common_share.py", ["--repeats", "2"]),
                                          ("gradient_step.py", ["--script", "maper_sac.py", "--rounds", "1", "--steps", "1"])])
 def test_the_step_timers_take_a_buffer_of_fewer_than_10000_transitions_and_refuse_one_smaller_than_a_batch(tool, flags):

@@ -10,7 +10,7 @@
 # ONLY="td3_hopper td3_halfcheetah" runs just those cells: two instances on disjoint cells fill two cores
 # (each cell folder takes one driver at a time; the SAC cell costs ~1.4x the TD3 pair per seed, docs/benchmarks.md).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."  # the repository root
 PYTHON=${PYTHON:-python}
 OUT=${OUT:-benchmarks/results/cc150k}
 SEEDS=("${@:-1 2 3 4 5}")

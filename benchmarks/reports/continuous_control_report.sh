@@ -12,7 +12,7 @@
 # quiet-warm-up TD3), cells.md, aggregate_{final,mean}.md and late_lows.md of that cell there.
 # Usage: benchmarks/reports/continuous_control_report.sh   (PYTHON, OUT as for continuous_control.sh)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."  # the repository root
 PYTHON=${PYTHON:-python}
 OUT=${OUT:-benchmarks/results/cc150k}
 CELLS=("$OUT/td3_hopper" "$OUT/td3_halfcheetah" "$OUT/sac_hopper")

@@ -7,7 +7,7 @@
 #   python3 -m venv ../venv-sb3 && ../venv-sb3/bin/pip install -r benchmarks/reports/requirements-sb3.txt
 # Usage: benchmarks/reports/continuous_control_sb3.sh [seeds...]   (default: 1 2 3)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."  # the repository root
 PYTHON=${PYTHON:-../venv-sb3/bin/python}
 OUT=${OUT:-benchmarks/results/cc150k}
 SEEDS=("${@:-1 2 3}")
