@@ -216,6 +216,7 @@ def test_figure1_reads_the_runs_and_gives_its_numbers(tmp_path):
     record.update(env_id="Env-v0", command="python /x/maper_sac.py --seed 1")
     (tmp_path / "records" / "Env-v0__a__1.json").write_text(json.dumps(record))
     assert list(runs["a"]) == [1, 2]
+    assert list(figure1.in_order({"maper": {}, "b": {}, "uniform": {}, "a": {}, "per": {}})) == ["uniform", "per", "maper", "a", "b"]
     assert figure1.title(tmp_path, {"a": {1: runs["a"][1]}}) == "Figure 1: SAC on Env-v0, a 1 seed"
 
 
@@ -773,8 +774,8 @@ def test_the_report_scripts_run_from_any_folder_and_write_their_reports(tmp_path
     assert "| HumanoidBulletEnv-v0 | maper | 2 | 25.0 [20.0, 30.0] | 25.000 |" in (out / "aggregate_mean.md").read_text()
     assert "P(maper > uniform) = 0.500" in (out / "aggregate_final.md").read_text()
     assert "| uniform | 2 | 170 ± 0 | 170 (1), 170 (2) | 120 ± 0 | 1.50 ± 0.00 | 1.00 ± 0.00 |" in (out / "cells.md").read_text()
-    figure = (out / "figure1.md").read_text().splitlines()  # Q - G = 5 - 4; the final return the seeds' 25 and 35
-    assert figure[2].startswith("| maper | 2 | ") and figure[2].endswith(" | +1.0 | +1.0 | +1.0 | 30.0 |")
+    figure = (out / "figure1.md").read_text().splitlines()  # uniform, per, maper; Q - G = 5 - 4; final: 25 and 35
+    assert figure[4].startswith("| maper | 2 | ") and figure[4].endswith(" | +1.0 | +1.0 | +1.0 | 30.0 |")
     cc = tmp_path / "cc150k"
     for cell, script, env_id in (("td3_hopper", "maper_td3.py", "HopperBulletEnv-v0"),
                                  ("td3_halfcheetah", "maper_td3.py", "HalfCheetahBulletEnv-v0"),

@@ -32,10 +32,17 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 ERRORS = {"losses/td_error": "TD", "losses/reward_error": "reward", "losses/transition_error": "transition"}
 ALGORITHMS = {"maper_sac.py": "SAC", "maper_td3.py": "TD3"}
 STYLES = {"losses/td_error": "-", "losses/reward_error": "--", "losses/transition_error": ":"}
+ORDER = ("uniform", "per", "maper")  # the plain agent first, as in the paper's figure; other modes after, by name
+
+
+def in_order(runs: dict) -> dict:
+    """{mode: {seed: scalars}} with the modes in ORDER and the seeds ascending."""
+    rank = {mode: i for i, mode in enumerate(ORDER)}
+    return {mode: dict(sorted(runs[mode].items())) for mode in sorted(runs, key=lambda m: (rank.get(m, len(ORDER)), m))}
 
 
 def read_runs(out: Path) -> dict:
-    """{mode: {seed: scalars of that seed's run}}, scalars as {tag: (steps, values)}, seeds in ascending order."""
+    """{mode: {seed: scalars of that seed's run}}, scalars as {tag: (steps, values)}, in_order."""
     runs = defaultdict(dict)
     for run_dir in sorted((out / "runs").iterdir()):
         parts = run_dir.name.split("__")
@@ -46,7 +53,7 @@ def read_runs(out: Path) -> dict:
         runs[parts[1]][int(parts[2])] = {tag: (np.array([e.step for e in events.Scalars(tag)]),
                                                np.array([e.value for e in events.Scalars(tag)]))
                                          for tag in events.Tags()["scalars"]}
-    return {mode: dict(sorted(seeds.items())) for mode, seeds in runs.items()}
+    return in_order(runs)
 
 
 def read_records(out: Path) -> dict:
@@ -62,7 +69,7 @@ def read_records(out: Path) -> dict:
         runs[record["mode"]][int(record["seed"])] = {tag: (np.array([s for s, _ in points]),
                                                            np.array([v for _, v in points], float))
                                                      for tag, points in series.items() if points}
-    return {mode: dict(sorted(seeds.items())) for mode, seeds in runs.items()}
+    return in_order(runs)
 
 
 def title(out: Path, runs: dict) -> str:
