@@ -7,13 +7,15 @@
 #   aggregate_{final,mean}.md rliable on the raw returns (no honest reference score exists at 150k): each mode's mean
 #                             with its interval and P(X > Y) for every pair (P(maper > uniform), P(maper > per))
 #   figure1.md, figure1.png   the paper's Figure 1(b, c) and its read-outs, the means and each seed's
-# Usage: RUN=1 benchmarks/reports/humanoid.sh   (PYTHON: the interpreter, OUT: the results folder)
+# Usage: RUN=1 benchmarks/reports/humanoid.sh   (PYTHON: the interpreter, OUT: the results folder, RUN_MODES: the
+# modes to run, default uniform per maper; once they are in, RUN_MODES=maper-flat)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PYTHON=${PYTHON:-python}
 OUT=${OUT:-benchmarks/results/sac_humanoid150k}
 if [[ "${RUN:-0}" == 1 ]]; then
-  "$PYTHON" benchmarks/run.py --script maper_sac.py --env-ids HumanoidBulletEnv-v0 --modes uniform per maper \
+  read -r -a RUN_MODES <<< "${RUN_MODES:-uniform per maper}"  # then RUN_MODES=maper-flat: MaPER at alpha 0.35
+  "$PYTHON" benchmarks/run.py --script maper_sac.py --env-ids HumanoidBulletEnv-v0 --modes "${RUN_MODES[@]}" \
     --seeds 1 2 3 4 5 --total-timesteps 150000 --workers 2 --cpus-per-run 1 --out "$OUT"
 fi
 MODES=()
