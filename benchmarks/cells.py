@@ -160,7 +160,7 @@ def report(folders: list, out: Path) -> str:
             cost = minutes.get(mode, [])
             lines.append(row + (f" {np.mean(cost):.0f} ({len(cost)}) |" if cost else " n/a |"))
         gaits = gait_table(load_gaits(*group), list(runs))
-        lines += ["", "Episode length and forward distance at the evaluations:", ""] + gaits if gaits else []
+        lines += (["", "Episode length and forward distance at the evaluations:", ""] + gaits) if gaits else []
         check = base_check(runs)
         lines += [""] + (check + [""] if check else [])
         if runs:
