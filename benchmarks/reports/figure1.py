@@ -23,20 +23,22 @@ continuous-control cells' (benchmarks/results/cc150k/*) rebuild from their recor
 """
 
 import argparse
+import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tools one folder up: cells.py
+from cells import ORDER  # noqa: E402  (the reports' one order of modes: the peer, then ours from the plain agent up)
+
 ERRORS = {"losses/td_error": "TD", "losses/reward_error": "reward", "losses/transition_error": "transition"}
 ALGORITHMS = {"maper_sac.py": "SAC", "maper_td3.py": "TD3"}
 STYLES = {"losses/td_error": "-", "losses/reward_error": "--", "losses/transition_error": ":"}
-ORDER = ("uniform", "per", "maper")  # the plain agent first, as in the paper's figure; other modes after, by name
-
-
 def in_order(runs: dict) -> dict:
-    """{mode: {seed: scalars}} with the modes in ORDER and the seeds ascending."""
+    """{mode: {seed: scalars}} with the modes in cells.py's ORDER (uniform, per, maper: the plain agent first, as in
+    the paper's figure; other modes after, by name) and the seeds ascending."""
     rank = {mode: i for i, mode in enumerate(ORDER)}
     return {mode: dict(sorted(runs[mode].items())) for mode in sorted(runs, key=lambda m: (rank.get(m, len(ORDER)), m))}
 
