@@ -398,6 +398,10 @@ def main():
                         help="local: submitit's local executor, the same jobs as subprocesses here (for tests)")
     parser.add_argument("--retries", type=int, default=0, help="times a failed run is started again (from its "
                         "checkpoint when it left one) before it is recorded as failed")
+    parser.add_argument("--max-runs", type=int, default=None,
+                        help="start only the first N of the runs still to do (seeds outer, modes inner), e.g. what fits "
+                             "a work period that ends every process it started; issued again, the sweep goes on with the "
+                             "next N")
     parser.add_argument("--rerun-changed", action="store_true",
                         help="run again (afresh, the old record and folder deleted) every run whose record or folder was "
                              "made with another command; without it such a sweep is refused")
@@ -438,6 +442,10 @@ def main():
     if not script.exists():
         parser.error(f"no script {script}")
 
+    if args.max_runs is not None and args.max_runs <= 0:
+        parser.error(f"--max-runs must be positive (got {args.max_runs})")
+    if args.max_runs is not None and args.report_only:
+        parser.error("--max-runs limits the runs started and --report-only starts none: give one or the other")
     if args.total_timesteps is not None and args.total_timesteps <= 0:
         parser.error(f"--total-timesteps must be positive (got {args.total_timesteps})")
     out = args.out.resolve()
@@ -611,9 +619,12 @@ def main():
                  f"folder now ({', '.join(lost[:5])}); --report-only would drop them, so nothing was written")
     if not args.report_only:
         todo = [run for run in runs if run not in done]
+        later = todo[args.max_runs:] if args.max_runs is not None else []
+        todo = todo[:args.max_runs]  # all of them without --max-runs
         commit = git_commit()
-        print(f"{len(runs)} runs, {len(done)} already done, {len(todo)} to run, {args.workers} at a time, into {out}",
-              flush=True)
+        print(f"{len(runs)} runs, {len(done)} already done, {len(todo)} to run, {args.workers} at a time, into {out}"
+              + (f"; {len(later)} left for a later call (--max-runs {args.max_runs}): {', '.join(r['name'] for r in later)}"
+                 if later else ""), flush=True)
         held = []  # each run's lock, free unless a process left by a killed driver still writes the run
         for run in todo:
             run_lock = hold_lock(out / "locks" / f"{run['name']}.lock", "")
@@ -636,7 +647,7 @@ def main():
     written = report(args, out, runs, write)
     if not args.report_only and stopped:
         sys.exit(128 + stopped[0])
-    failed = [run["name"] for run in runs if run.get("status") == "failed"] if not args.report_only else []
+    failed = [run["name"] for run in todo if run.get("status") == "failed"] if not args.report_only else []
     if failed:
         sys.exit(f"run.py: {len(failed)} of {len(todo)} runs failed ({', '.join(failed[:5])}"
                  f"{', ...' if len(failed) > 5 else ''}): each one's reason is above and in its record's `failure`")

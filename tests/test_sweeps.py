@@ -432,3 +432,16 @@ def test_a_report_of_a_folder_needs_only_the_folder(tmp_path):
     refused = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--out", str(tmp_path)], cwd=ROOT,
                              capture_output=True, text=True, timeout=300)
     assert refused.returncode == 2 and "--report-only alone reads them" in refused.stderr
+
+
+def test_max_runs_starts_only_the_first_runs_still_to_do_and_the_next_call_goes_on(tmp_path):
+    first = sweep(tmp_path, "--max-runs", "1", modes=("per", "uniform"))
+    assert "2 runs, 0 already done, 1 to run" in first.stdout, first.stdout
+    assert "1 left for a later call (--max-runs 1): Pendulum-v1__uniform__1" in first.stdout, first.stdout
+    assert sorted(p.name for p in (tmp_path / "records").iterdir()) == [f"{NAME}.json"]  # seeds outer, modes inner
+    second = sweep(tmp_path, "--max-runs", "1", modes=("per", "uniform"))
+    assert "2 runs, 1 already done, 1 to run, 1 at a time" in second.stdout, second.stdout
+    assert "left for a later call" not in second.stdout
+    assert record(tmp_path, "Pendulum-v1__uniform__1")["status"] == "finished"
+    refused = sweep(tmp_path, "--max-runs", "0", check=False)
+    assert refused.returncode == 2 and "--max-runs must be positive (got 0)" in refused.stderr

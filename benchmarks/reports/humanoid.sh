@@ -8,7 +8,8 @@
 #                             with its interval and P(X > Y) for every pair (P(maper > uniform), P(maper > per))
 #   figure1.md, figure1.png   the paper's Figure 1(b, c) and its read-outs, the means and each seed's
 # Usage: RUN=1 benchmarks/reports/humanoid.sh   (PYTHON: the interpreter, OUT: the results folder, RUN_MODES: the
-# modes to run, default uniform per maper; once they are in, RUN_MODES=maper-flat)
+# modes to run, default uniform per maper; once they are in, RUN_MODES=maper-flat; MAX_RUNS=N: start only the next N
+# runs without a record, e.g. the four that fit a 3-hour work period)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PYTHON=${PYTHON:-python}
@@ -16,7 +17,8 @@ OUT=${OUT:-benchmarks/results/sac_humanoid150k}
 if [[ "${RUN:-0}" == 1 ]]; then
   read -r -a RUN_MODES <<< "${RUN_MODES:-uniform per maper}"  # then RUN_MODES=maper-flat: MaPER at alpha 0.35
   "$PYTHON" benchmarks/run.py --script maper_sac.py --env-ids HumanoidBulletEnv-v0 --modes "${RUN_MODES[@]}" \
-    --seeds 1 2 3 4 5 --total-timesteps 150000 --workers 2 --cpus-per-run 1 --out "$OUT"
+    --seeds 1 2 3 4 5 --total-timesteps 150000 --workers 2 --cpus-per-run 1 --out "$OUT" \
+    ${MAX_RUNS:+--max-runs "$MAX_RUNS"}
 fi
 MODES=()
 for mode in uniform per maper maper-flat; do
