@@ -680,7 +680,7 @@ def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_
            "is at or above 550" in text
     assert "- and above our SAC's 300 (1 seed)" in text and "forward distance there: 2.50 m, at least 0.5 m" in text
     assert "criterion MET on 2 of the protocol's 3 seeds: not yet the check's verdict" in text
-    assert (tmp_path / "curves.png").exists()
+    assert (tmp_path / "report.png").exists() and "![Hopper-v5](report.png)" in text
     # a third seed that scores by standing still: the mean return still passes, the forward distance does not
     record("mbpo", "maper_mbpo.py", "uniform", 3, [1000] * 5, forward=[0.01] * 5)
     record("mbpo", "maper_mbpo.py", "uniform", 4, [900] * 4)  # finished short of the budget: named, not counted

@@ -18,7 +18,7 @@ released results as plotted in Xingyu-Lin/mbpo_pytorch (results/hopper.png), rea
 the budget is at least 550 (the published 20k point, the window's lowest), and above plain SAC's over the same
 evaluation steps, with the hoppers moving forward (a mean forward distance of at least 0.5 m at those evaluations).
 
-Writes --out (markdown, also printed) and curves.png beside it.
+Writes --out (markdown, also printed) and the figure beside it, its name with .png (report.md: report.png).
 """
 
 import argparse
@@ -163,8 +163,8 @@ def report(runs: dict, short: list, budget: int, out: Path) -> str:
              "(± is the standard deviation over seeds, ddof 0; nan: the record has no value there. Only finished runs "
              f"that reached {budget:,} steps count" + (f"; stopped short: {', '.join(short)}" if short else "") + ".)"]
     if runs:
-        figure(runs, budget, out.with_name("curves.png"))
-        lines += ["", "![Hopper-v5](curves.png)"]
+        figure(runs, budget, out.with_suffix(".png"))  # not curves.png: run.py's report of the same folder writes that
+        lines += ["", f"![Hopper-v5]({out.with_suffix('.png').name})"]
     return "\n".join(lines) + "\n"
 
 
@@ -173,7 +173,7 @@ def main():
     parser.add_argument("--budget", type=int, default=30_000, help="env steps every counted run reached (from 20,000)")
     parser.add_argument("--mbpo", type=Path, required=True, help="run.py's --out of the MBPO runs")
     parser.add_argument("--sac", type=Path, required=True, help="run.py's --out of the plain SAC runs")
-    parser.add_argument("--out", type=Path, required=True, help="the markdown report (curves.png beside it)")
+    parser.add_argument("--out", type=Path, required=True, help="the markdown report (its figure beside it, as .png)")
     args = parser.parse_args()
     if args.budget < WINDOW_START:
         parser.error(f"--budget must be at least {WINDOW_START:,} (the criterion's window starts there)")
