@@ -15,7 +15,6 @@ Env: REPS (default 7), STEP_REPS (default 5), TAG (results_<TAG>.json), MALLOC=f
 """
 from __future__ import annotations
 
-import gc
 import json
 import os
 import resource
@@ -162,7 +161,6 @@ class Cpprb:
 
     @staticmethod
     def version():
-        import cpprb
         from importlib.metadata import version
         return version("cpprb")
 

@@ -36,6 +36,8 @@ from cells import ORDER  # noqa: E402  (the reports' one order of modes: the pee
 ERRORS = {"losses/td_error": "TD", "losses/reward_error": "reward", "losses/transition_error": "transition"}
 ALGORITHMS = {"maper_sac.py": "SAC", "maper_td3.py": "TD3"}
 STYLES = {"losses/td_error": "-", "losses/reward_error": "--", "losses/transition_error": ":"}
+
+
 def in_order(runs: dict) -> dict:
     """{mode: {seed: scalars}} with the modes in cells.py's ORDER (uniform, per, maper: the plain agent first, as in
     the paper's figure; other modes after, by name) and the seeds ascending."""
