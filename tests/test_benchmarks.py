@@ -747,6 +747,28 @@ def test_late_lows_counts_the_late_low_evaluations_and_the_chance_of_their_split
 
 
 
+def test_figure1_reads_the_papers_statements_seed_against_seed():
+    import figure1
+
+    def run(td, gap):  # TD errors at steps 100..400; Q - G at 100 and 400 (Q = 10 + gap, G = 10)
+        steps = np.array([100, 200, 300, 400])
+        return {"losses/td_error": (steps, np.array(td)), "eval/q_estimate": (steps[[0, 3]], np.array([10.0 + gap] * 2)),
+                "eval/discounted_return": (steps[[0, 3]], np.array([10.0, 10.0]))}
+
+    # MaPER: TD halves at 300 (peak 4 at 200, 1.5 at 300) and never (3 stays above 2); its TD at 100 is 1 and 3;
+    # Q - G at 100 is +1 and -3. Uniform: halves at 400 and at 200; TD at 100 is 4 and 2; Q - G +2 and -0.5
+    runs = {"uniform": {1: run([4, 4, 3, 1], 2.0), 2: run([2, 0.5, 0.5, 0.5], -0.5)},
+            "maper": {1: run([1, 4, 1.5, 1], 1.0), 2: run([3, 4, 3, 3], -3.0)}}
+    rows = figure1.statements(runs, width=1, at=[100, 400], warmup=0)
+    assert rows[3] == "| statement (MaPER's) | against uniform |"
+    # sooner: 300 < 400 only of the four pairs (never is later than any) -> 0.25; lower TD at 100: 1 < 4, 1 < 2,
+    # 3 < 4 -> 0.75; nearer at 100: |1| < |2| only -> 0.25 (0.75 if the sign were not dropped)
+    assert rows[5].startswith("| its TD error halves sooner | 0.25 [") and len(rows) == 8
+    assert rows[6].startswith("| its TD error is lower at 100 | 0.75 [")
+    assert rows[7].startswith("| its Q estimate is nearer the return at 100 (smaller abs(Q - G)) | 0.25 [")
+    assert figure1.statements({"uniform": runs["uniform"]}, 1, [100, 400], 0) == []  # no MaPER: no statements
+
+
 def toy_record(env_id: str, mode: str, seed: int, script: str) -> dict:
     """A finished run's record with a curve, gaits and learning signals: what the report builders read."""
     steps = [50, 100, 150]

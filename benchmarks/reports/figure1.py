@@ -9,7 +9,9 @@ Beside figure1.png it writes figure1.md with the numbers the figure is read by: 
 TD error at given steps, the first env step at which it falls below half its peak (the peak taken after a
 warm-up: the TD error spikes as learning starts, and that spike halves within a few thousand steps in
 every mode), and Q estimate minus discounted return at the same steps; then the same read-outs of each
-seed alone, the spread behind the means. It reads the TensorBoard logs
+seed alone, the spread behind the means; then, with a maper mode, the paper's Figure 1 statements read seed
+against seed (P(a MaPER seed halves its TD error sooner, has the lower TD error, the nearer Q estimate than a
+seed of each other mode), rliable's probability of improvement with its interval). It reads the TensorBoard logs
 in --out/runs (run folders named {env}__{mode}__{seed}), or, where those are gone (they are not committed)
 or with --from-records, the runs' records in --out/records: their learning signals are thinned to at most
 100 chunk means per series (the evaluations, 16 points in 150k steps, are kept whole), so the TD error is
@@ -126,9 +128,62 @@ def value_at(steps: np.ndarray, values: np.ndarray, step: int):
     return float(values[i]) if abs(int(steps[i]) - step) <= 0.05 * step else None
 
 
+def readouts(seed_runs: dict, width: int, at: list, warmup: int) -> dict:
+    """The figure's read-outs of some seeds' runs (their mean curves; one seed's own with one): the smoothed TD error
+    at the `at` steps ("td"), the step at which it fell below half its peak ("half", None: never), Q - G at the same
+    steps ("gap") and the final evaluation return ("final"); None where the runs have no such value."""
+    td = across_seeds(seed_runs, "losses/td_error", width)
+    q, g = across_seeds(seed_runs, "eval/q_estimate"), across_seeds(seed_runs, "eval/discounted_return")
+    final = across_seeds(seed_runs, "eval/episodic_return")
+    return {"td": [value_at(td[0], td[1], step) if td else None for step in at],
+            "half": half_peak_step(td[0], td[1], warmup) if td else None,
+            "gap": [value_at(q[0], q[1] - g[1], step) if q and g else None for step in at],
+            "final": None if final is None else float(final[1][-1])}
+
+
+def statements(runs: dict, width: int, at: list, warmup: int) -> list:
+    """figure1.md's last table: the paper's Figure 1 statements read seed against seed. For MaPER against each other
+    mode, P(a MaPER seed does better than a seed of the other mode) over every pair of seeds (rliable's probability
+    of improvement: ties count half) with its 95% stratified-bootstrap interval, on: its TD error halving sooner (a
+    run whose error never halves counts as later than any that does), a lower TD error at the first `at` step, and a
+    Q estimate nearer the discounted return (a smaller |Q - G|) at each `at` step but the last. Empty without a
+    maper mode and another one. The TD error is the sampled batches' (as in the paper's (b)): a prioritised sampler
+    draws the high-error transitions, so against uniform its error reads higher for the same critic."""
+    from aggregate import improvement  # benchmarks/aggregate.py: the reports' one P(X > Y)
+
+    others = [mode for mode in runs if mode != "maper"]
+    if "maper" not in runs or not others:
+        return []
+    per_seed = {mode: [readouts({seed: run}, width, at, warmup) for seed, run in seed_runs.items()]
+                for mode, seed_runs in runs.items()}
+    # each read-out as a score where higher is better: an earlier halving, a lower TD error, a smaller |Q - G|
+    rows = [("its TD error halves sooner", lambda r: -np.inf if r["half"] is None else -r["half"])]
+    rows.append((f"its TD error is lower at {at[0]:,}", lambda r: None if r["td"][0] is None else -r["td"][0]))
+    rows += [(f"its Q estimate is nearer the return at {step:,} (smaller abs(Q - G))",
+              lambda r, i=i: None if r["gap"][i] is None else -abs(r["gap"][i])) for i, step in enumerate(at[:-1])]
+    lines = ["", "The paper's statements, MaPER seed against seed: P(a MaPER seed does better than a seed of the "
+             "other mode), over every pair of seeds (ties count half), with its 95% stratified-bootstrap interval "
+             "(rliable); 0.5 is no difference:", "",
+             "| statement (MaPER's) | " + " | ".join(f"against {mode}" for mode in others) + " |",
+             "|---|" + "---|" * len(others)]
+    for name, score in rows:
+        cells = []
+        for mode in others:
+            values = {m: [score(r) for r in per_seed[m]] for m in ("maper", mode)}
+            if any(v is None for vs in values.values() for v in vs):
+                cells.append("n/a")
+                continue
+            matrices = {m: np.array(vs, dtype=float)[:, None] for m, vs in values.items()}
+            point, low, high = improvement(matrices, "maper", mode)
+            cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def summary(runs: dict, width: int, at: list, warmup: int) -> list:
     """figure1.md's tables: per mode (the figure's curves, means over seeds) and then per seed (the seeds' spread),
-    the TD error at the `at` steps and when it halved, Q - G at the same steps, the final evaluation return."""
+    the TD error at the `at` steps and when it halved, Q - G at the same steps, the final evaluation return; then
+    the paper's statements seed against seed (statements())."""
     header = (" | " + " | ".join(f"TD error at {s:,}" for s in at)
               + f" | TD error below half its peak (after {warmup:,} steps) at step | "
               + " | ".join(f"Q - G at {s:,}" for s in at) + " | final eval return |")
@@ -137,22 +192,18 @@ def summary(runs: dict, width: int, at: list, warmup: int) -> list:
         return "n/a" if value is None else format(value, spec)
 
     def cells(seed_runs: dict) -> str:
-        td = across_seeds(seed_runs, "losses/td_error", width)
-        tds = [fmt(value_at(td[0], td[1], step) if td else None, ".3g") for step in at]
-        half = half_peak_step(td[0], td[1], warmup) if td else None
-        q, g = across_seeds(seed_runs, "eval/q_estimate"), across_seeds(seed_runs, "eval/discounted_return")
-        gaps = [fmt(value_at(q[0], q[1] - g[1], step) if q and g else None, "+.1f") for step in at]
-        final = across_seeds(seed_runs, "eval/episodic_return")
-        final = "n/a" if final is None else f"{final[1][-1]:.1f}"
-        half = "never" if half is None else f"{half:,}"
-        return " | ".join(tds) + f" | {half} | " + " | ".join(gaps) + f" | {final} |"
+        r = readouts(seed_runs, width, at, warmup)
+        half = "never" if r["half"] is None else f"{r['half']:,}"
+        final = fmt(r["final"], ".1f")
+        return (" | ".join(fmt(v, ".3g") for v in r["td"]) + f" | {half} | "
+                + " | ".join(fmt(v, "+.1f") for v in r["gap"]) + f" | {final} |")
 
     lines = ["| mode | seeds" + header, "|---|---|" + "---|" * (2 * len(at) + 2)]
     lines += [f"| {mode} | {len(seed_runs)} | " + cells(seed_runs) for mode, seed_runs in runs.items()]
     lines += ["", "Each seed's own read-outs (its smoothed TD error, its Q - G), the spread behind the means above:", "",
               "| mode | seed" + header, "|---|---|" + "---|" * (2 * len(at) + 2)]
     lines += [f"| {mode} | {seed} | " + cells({seed: run}) for mode, seed_runs in runs.items() for seed, run in seed_runs.items()]
-    return lines
+    return lines + statements(runs, width, at, warmup)
 
 
 def main():
