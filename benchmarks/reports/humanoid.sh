@@ -6,7 +6,8 @@
 #                             the episode length and forward distance at the evaluations
 #   aggregate_{final,mean}.md rliable on the raw returns (no honest reference score exists at 150k): each mode's mean
 #                             with its interval and P(X > Y) for every pair (P(maper > uniform), P(maper > per))
-#   figure1.md, figure1.png   the paper's Figure 1(b, c) and its read-outs, the means and each seed's
+#   figure1.md, figure1.png   the paper's Figure 1(b, c) and its read-outs, the means and each seed's, and the
+#                             paper's statements seed against seed (P(a MaPER seed's TD error halves sooner ...))
 # Usage: RUN=1 benchmarks/reports/humanoid.sh   (PYTHON: the interpreter, OUT: the results folder, RUN_MODES: the
 # modes to run, default uniform per maper; once they are in, RUN_MODES=maper-flat; MAX_RUNS=N: start only the next N
 # runs without a record, e.g. the four that fit a 3-hour work period)
