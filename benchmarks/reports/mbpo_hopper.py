@@ -163,8 +163,9 @@ def report(runs: dict, short: list, budget: int, out: Path) -> str:
              "(± is the standard deviation over seeds, ddof 0; nan: the record has no value there. Only finished runs "
              f"that reached {budget:,} steps count" + (f"; stopped short: {', '.join(short)}" if short else "") + ".)"]
     if runs:
-        figure(runs, budget, out.with_suffix(".png"))  # not curves.png: run.py's report of the same folder writes that
-        lines += ["", f"![Hopper-v5]({out.with_suffix('.png').name})"]
+        png = out.with_suffix(".png")  # not curves.png: run.py's report of the same folder writes that
+        figure(runs, budget, png)
+        lines += ["", f"![Hopper-v5]({png.name})"]
     return "\n".join(lines) + "\n"
 
 
