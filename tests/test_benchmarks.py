@@ -680,6 +680,11 @@ def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_
            "is at or above 550" in text
     assert "- and above our SAC's 300 (1 seed)" in text and "forward distance there: 2.50 m, at least 0.5 m" in text
     assert "criterion MET on 2 of the protocol's 3 seeds: not yet the check's verdict" in text
+    # Figure 3's comparison over the same window: MaPER's (300 + 400 + 500) / 3 = 400 below both plain seeds' 600, 700
+    assert "Figure 3 (MBPO + MaPER against MBPO), the mean evaluation return over the same 3 evaluations: MBPO + MaPER " \
+           "400 ± 0 (1 seed), MBPO 650 ± 50 (2 seeds); P(MBPO + MaPER > MBPO) = 0.00 [0.00, 0.00] (rliable, 95% " \
+           "stratified bootstrap over seeds); not yet the check's comparison: MBPO + MaPER has 1 of the protocol's 3 " \
+           "seeds and MBPO has 2 of the protocol's 3 seeds" in text
     assert (tmp_path / "report.png").exists() and "![Hopper-v5](report.png)" in text
     # a third seed that scores by standing still: the mean return still passes, the forward distance does not
     record("mbpo", "maper_mbpo.py", "uniform", 3, [1000] * 5, forward=[0.01] * 5)
@@ -690,6 +695,10 @@ def test_the_mbpo_report_reads_each_modes_seeds_at_the_published_steps_and_says_
     assert "return 767 (3 seeds) is at or above 550" in text  # (600 + 700 + 1000) / 3
     assert "forward distance there: 1.67 m" in text  # (2 + 3 + 0.01) / 3
     assert "criterion MET\n" in text and "stopped short: MBPO seed 4" in text  # three seeds: the verdict
+    assert "MBPO 767 ± 170 (3 seeds); P(MBPO + MaPER > MBPO) = 0.00" in text  # std of 600, 700, 1000 (ddof 0)
+    assert "check's comparison: MBPO + MaPER has 1 of the protocol's 3 seeds\n" in text
+    assert mbpo_hopper.against_plain({"MBPO": runs["MBPO"]}, 30_000) == [
+        "Figure 3 (MBPO + MaPER against MBPO): not both modes have a finished run at this budget yet"]
     record("mbpo", "maper_mbpo.py", "uniform", 1, [1000] * 5, forward=[0.0] * 5)
     record("mbpo", "maper_mbpo.py", "uniform", 2, [1000] * 5, forward=[0.1] * 5)
     text = mbpo_hopper.report(*mbpo_hopper.load(30_000, tmp_path / "mbpo", tmp_path / "sac"), 30_000, tmp_path / "r.md")

@@ -9,8 +9,9 @@ From the records of benchmarks/run.py (only runs of exit code 0 that reached the
 each published step up to the budget: the evaluation return, the episode length and the forward distance (a
 Hopper that stands still for 1,000 steps scores ~1,000 without moving), each mode's mean and std (ddof 0) over
 seeds, what a run cost (its wall-clock and, for MBPO, the minutes of an epoch's model training, rollouts and
-SAC updates), the criterion, and a figure of every mode's mean curve with its 95% interval over seeds
-(rliable's bootstrap) and the published points with their std.
+SAC updates), the criterion, MBPO + MaPER against plain MBPO over the same window (Figure 3's comparison: each
+mode's mean and rliable's probability of improvement), and a figure of every mode's mean curve with its 95%
+interval over seeds (rliable's bootstrap) and the published points with their std.
 
 The published curve is MBPO's official one on Hopper-v2: the authors' TensorFlow mean ± std over seeds, from their
 released results as plotted in Xingyu-Lin/mbpo_pytorch (results/hopper.png), read off the plot's pixels to about
@@ -104,6 +105,25 @@ def verdict(runs: dict, budget: int) -> list:
     return lines + [f"criterion {'MET' if met else 'NOT MET'}{partial}"]
 
 
+def against_plain(runs: dict, budget: int) -> list:
+    """Figure 3's comparison at this budget: MBPO + MaPER's mean evaluation return over the window against plain
+    MBPO's, each mode's mean ± std over seeds and rliable's P(MBPO + MaPER > MBPO) with its 95% interval."""
+    if "MBPO" not in runs or "MBPO + MaPER" not in runs:
+        return ["Figure 3 (MBPO + MaPER against MBPO): not both modes have a finished run at this budget yet"]
+    from aggregate import improvement  # benchmarks/aggregate.py, one folder up: the reports' one P(X > Y)
+
+    steps = window_steps(runs, budget)
+    scores = {label: np.array([[window_mean(r["curve"], steps)] for _, r in sorted(runs[label].items())])
+              for label in ("MBPO + MaPER", "MBPO")}  # (seeds, 1 env), as rliable takes them
+    p, low, high = improvement(scores, "MBPO + MaPER", "MBPO")
+    means = ", ".join(f"{label} {v.mean():,.0f} ± {v.std():,.0f} ({seeds(len(v))})" for label, v in scores.items())
+    few = [f"{label} has {len(v)} of the protocol's {SEEDS} seeds" for label, v in scores.items() if len(v) < SEEDS]
+    partial = f"; not yet the check's comparison: {' and '.join(few)}" if few else ""
+    return [f"Figure 3 (MBPO + MaPER against MBPO), the mean evaluation return over the same {len(steps)} "
+            f"evaluations: {means}; P(MBPO + MaPER > MBPO) = {p:.2f} [{low:.2f}, {high:.2f}] (rliable, 95% "
+            f"stratified bootstrap over seeds){partial}"]
+
+
 def epoch_minutes(record: dict) -> str:
     """'model training / rollouts / SAC updates / total' minutes of a training epoch (the mean over the epochs that
     trained), from the record's time/ series; '-' when the record has none (SAC, or a record made before them)."""
@@ -159,7 +179,7 @@ def report(runs: dict, short: list, budget: int, out: Path) -> str:
              *table(runs, steps, lambda r, s: at(r.get("eval_lengths", []), s)),
              "", "Forward distance (m; x at the episode's end minus at its start):", "",
              *table(runs, steps, lambda r, s: at(r.get("eval_forward", []), s), 2),
-             "", *verdict(runs, budget), "",
+             "", *verdict(runs, budget), "", *against_plain(runs, budget), "",
              "(± is the standard deviation over seeds, ddof 0; nan: the record has no value there. Only finished runs "
              f"that reached {budget:,} steps count" + (f"; stopped short: {', '.join(short)}" if short else "") + ".)"]
     if runs:
