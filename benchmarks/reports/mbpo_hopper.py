@@ -78,6 +78,11 @@ def window_mean(series: list, steps: list) -> float:
     return float(np.mean([at(series, s) for s in steps])) if steps else float("nan")
 
 
+def window_means(seeds: dict, steps: list, key: str = "curve") -> np.ndarray:
+    """Each seed's (in seed order) mean over `steps` of its record's `key` series."""
+    return np.array([window_mean(r.get(key, []), steps) for _, r in sorted(seeds.items())])
+
+
 def seeds(n: int) -> str:
     return f"{n} seed" + ("" if n == 1 else "s")
 
@@ -88,7 +93,7 @@ def verdict(runs: dict, budget: int) -> list:
     if "MBPO" not in runs:
         return ["criterion: no finished plain MBPO run at this budget yet"]
     steps = window_steps(runs, budget)
-    mean = lambda label, key: float(np.mean([window_mean(r.get(key, []), steps) for r in runs[label].values()]))  # noqa: E731
+    mean = lambda label, key: float(window_means(runs[label], steps, key).mean())  # noqa: E731
     mbpo, forward = mean("MBPO", "curve"), mean("MBPO", "eval_forward")
     sac = mean("SAC", "curve") if "SAC" in runs else float("nan")
     where = f"over the {len(steps)} evaluations {steps[0] // 1000}k-{steps[-1] // 1000}k that every run has"
@@ -113,8 +118,7 @@ def against_plain(runs: dict, budget: int) -> list:
     from aggregate import improvement  # benchmarks/aggregate.py, one folder up: the reports' one P(X > Y)
 
     steps = window_steps(runs, budget)
-    scores = {label: np.array([[window_mean(r["curve"], steps)] for _, r in sorted(runs[label].items())])
-              for label in ("MBPO + MaPER", "MBPO")}  # (seeds, 1 env), as rliable takes them
+    scores = {label: window_means(runs[label], steps)[:, None] for label in ("MBPO + MaPER", "MBPO")}  # (seeds, 1 env)
     p, low, high = improvement(scores, "MBPO + MaPER", "MBPO")
     means = ", ".join(f"{label} {v.mean():,.0f} ± {v.std():,.0f} ({seeds(len(v))})" for label, v in scores.items())
     few = [f"{label} has {len(v)} of the protocol's {SEEDS} seeds" for label, v in scores.items() if len(v) < SEEDS]
